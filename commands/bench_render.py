@@ -1,8 +1,10 @@
-"""Time PosterRenderer.render (colour, depth and mask of one frame) over benchmark poses.
+"""Time PosterRenderer renders of one frame over benchmark poses: colour + depth (+ mask, which
+comes with the colour warp), and the grey render the classical baselines use.
 
     .venv/bin/python commands/bench_render.py [--n 200] [--repeat 3] [--threads N]
 
-Prints the median and mean milliseconds per frame. --threads sets cv2.setNumThreads
+Prints the median and mean milliseconds per frame (depth is lazy in a Frame: it is read here,
+so it is timed). --threads sets cv2.setNumThreads
 (default: leave OpenCV's own choice).
 """
 
@@ -33,19 +35,25 @@ def main() -> None:
         cv2.setNumThreads(args.threads)
     renderer = PosterRenderer(load_scene())
     poses = list(benchmark_poses(args.n)) + [renderer.scene.T_world_desired]
-    for T in poses[:10]:  # warm-up
-        renderer.render(T)
-    times = []
-    for _ in range(args.repeat):
-        for T in poses:
-            t0 = time.perf_counter()
-            renderer.render(T)
-            times.append((time.perf_counter() - t0) * 1e3)
-    print(
-        f"render 640x480 rgb+depth+mask: {len(times)} frames, cv2 threads "
-        f"{cv2.getNumThreads()}: median {statistics.median(times):.3f} ms, "
-        f"mean {statistics.fmean(times):.3f} ms, max {max(times):.3f} ms"
-    )
+    variants = {
+        "rgb + depth + mask": lambda T: renderer.render(T).depth,
+        "grey": lambda T: renderer.render(T, grey=True),
+        "grey + depth": lambda T: renderer.render(T, grey=True).depth,
+    }
+    for name, fn in variants.items():
+        for T in poses[:10]:  # warm-up
+            fn(T)
+        times = []
+        for _ in range(args.repeat):
+            for T in poses:
+                t0 = time.perf_counter()
+                fn(T)
+                times.append((time.perf_counter() - t0) * 1e3)
+        print(
+            f"render 640x480 {name}: {len(times)} frames, cv2 threads {cv2.getNumThreads()}: "
+            f"median {statistics.median(times):.3f} ms, mean {statistics.fmean(times):.3f} ms, "
+            f"max {max(times):.3f} ms"
+        )
 
 
 if __name__ == "__main__":

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -44,6 +45,22 @@ def test_sparse_methods_share_the_controller(pair, cam, method):
     vs = ViTVS(d, cam, ViTVSConfig(backbone=method))
     out = vs.step(c, np.full(c.shape[:2], 0.6, np.float32))
     assert out.ok and len(out.correspondences) == 24
+
+
+def test_sparse_methods_take_grey_images_and_a_depth_function(pair, cam):
+    d, c, _ = pair
+    grey = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (d, c)]
+    depth = np.full(c.shape[:2], 0.6, np.float32)
+    a = ViTVS(d, cam, ViTVSConfig(backbone="orb")).step(c, depth)
+    vs = ViTVS(grey[0], cam, ViTVSConfig(backbone="orb"))
+    b = vs.step(grey[1], lambda px: depth[0, : len(px)])
+    # the detector converts colour to the same grey: the same pairs and twist
+    np.testing.assert_array_equal(a.correspondences.current_px, b.correspondences.current_px)
+    np.testing.assert_allclose(a.twist, b.twist)
+    with pytest.raises(ShapeError, match="RGB array"):  # DINOv2 / dense-sift need colour
+        ViTVS(grey[0], cam, CFG)
+    with pytest.raises(ShapeError, match="depth function returned"):
+        ViTVS(d, cam, ViTVSConfig(backbone="orb")).step(c, lambda px: np.ones(3))
 
 
 def test_lost_target_is_a_typed_result(pair, cam):

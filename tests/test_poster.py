@@ -199,6 +199,46 @@ def test_texture_swap_per_call_and_per_renderer():
     np.testing.assert_array_equal(renderer.render(T).rgb, PosterRenderer(SCENE).render(T).rgb)
 
 
+HORIZON = ((-1.5, 0.0, 0.2), (1.5, 0.0, 0.0), 0.0)  # plane at the bottom, nothing above
+
+
+@pytest.mark.parametrize("pose", [*TILTED, HORIZON])
+def test_grey_render_is_the_grey_of_the_colour_render(pose):
+    renderer = PosterRenderer(SCENE)
+    T = look_at_pose(*pose)
+    colour, grey = renderer.render(T), renderer.render(T, grey=True)
+    assert grey.is_grey and grey.image.shape == (480, 640) and grey.image.dtype == np.uint8
+    expected = cv2.cvtColor(colour.rgb, cv2.COLOR_RGB2GRAY).astype(int)
+    diff = np.abs(grey.image.astype(int) - expected)
+    # linear warp and linear grey conversion commute up to rounding, except where the bilinear
+    # taps straddle the poster edge (the alpha-weighted colour vs the grey background)
+    assert np.mean(diff <= 1) > 0.999
+    # depth and mask are the same (lazily computed for the grey frame)
+    np.testing.assert_array_equal(grey.mask, colour.mask)
+    np.testing.assert_array_equal(grey.depth, colour.depth)
+    with pytest.raises(ValueError, match="grey"):
+        grey.rgb  # noqa: B018
+
+
+@pytest.mark.parametrize("pose", [*TILTED, HORIZON])
+def test_depth_at_is_the_depth_image_at_the_nearest_pixel(pose):
+    renderer = PosterRenderer(SCENE)
+    frame = renderer.render(look_at_pose(*pose), grey=True)
+    rng = np.random.default_rng(0)
+    px = np.column_stack([rng.uniform(-0.49, 639.49, 500), rng.uniform(-0.49, 479.49, 500)])
+    u, v = np.rint(px).astype(int).T
+    np.testing.assert_array_equal(frame.depth_at(px), frame.depth[v, u])  # bit-identical
+    outside = frame.depth_at(np.array([[-0.6, 10.0], [640.0, 10.0], [10.0, 480.0]]))
+    assert np.isnan(outside).all()
+
+
+def test_looking_away_grey_and_depth_at():
+    renderer = PosterRenderer(SCENE)
+    frame = renderer.render(make_T(np.eye(3), [0.0, 0.0, 0.61]), grey=True)
+    assert (frame.image == SCENE.background_grey).all() and not frame.mask.any()
+    assert (frame.depth_at(np.array([[320.0, 240.0]])) == 0).all()
+
+
 def test_render_input_errors():
     renderer = PosterRenderer(SCENE)
     with pytest.raises(ShapeError, match=r"\(3, 4\)"):

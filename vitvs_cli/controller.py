@@ -111,7 +111,8 @@ def _check_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str):
 class ViTVS:
     """Visual servoing controller with a cached desired view.
 
-    desired_rgb: (H, W, 3) uint8. intrinsics: the camera of desired and current images.
+    desired_rgb: (H, W, 3) uint8 (the sparse baselines also take (H, W) grey, which spares
+        them a conversion). intrinsics: the camera of desired and current images.
     desired_mask: optional (H, W) foreground mask of the desired image (e.g. from SAM).
     backbone: optional pre-built dense backbone to share between controllers (its name and
         input size must match the config).
@@ -127,7 +128,7 @@ class ViTVS:
     ):
         self.config = config
         self.intrinsics = intrinsics
-        self.desired_rgb = check_rgb(desired_rgb, "desired image")
+        self.desired_rgb = check_rgb(desired_rgb, "desired image", config.is_sparse)
         if self.desired_rgb.shape[:2] != intrinsics.size:
             raise ShapeError(
                 f"desired image is {self.desired_rgb.shape[1]}x{self.desired_rgb.shape[0]}, "
@@ -182,7 +183,7 @@ class ViTVS:
 
     def match(self, rgb: np.ndarray, mask: np.ndarray | None = None) -> Correspondences:
         """Correspondences between the desired view and `rgb` (advances the pair generator)."""
-        rgb = check_rgb(rgb, "current image")
+        rgb = check_rgb(rgb, "current image", self.config.is_sparse)
         mask = self._current_mask(rgb, mask)
         if self.extractor is None:
             return self._sparse.match_features(self._desired, self._sparse.detect(rgb, mask))
@@ -197,7 +198,7 @@ class ViTVS:
         """The in-plane rotation (degrees, counter-clockwise as displayed) that best aligns the
         current image with the desired one; roll the camera by +angle_deg about its optical axis.
         """
-        rgb = check_rgb(rgb, "current image")
+        rgb = check_rgb(rgb, "current image", self.config.is_sparse)
         mask = self._current_mask(rgb, mask)
         angles = candidate_angles(self.config.rotation_angles)
         if self.extractor is not None:
@@ -224,17 +225,23 @@ class ViTVS:
     def step(
         self, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None = None
     ) -> StepResult:
-        """Match, then one IBVS step. depth: (H, W) metric Z of `rgb`, 0/NaN = unknown."""
+        """Match, then one IBVS step.
+
+        depth: (H, W) metric Z of `rgb` (0/NaN = unknown), or a function mapping pixels (N, 2)
+        (u, v) to their Z (N,), for simulators that know depth analytically (e.g.
+        `Frame.depth_at` of the poster renderer).
+        """
         t0 = time.perf_counter()
-        rgb = check_rgb(rgb, "current image")
+        rgb = check_rgb(rgb, "current image", self.config.is_sparse)
         if rgb.shape[:2] != self.intrinsics.size:
             raise ShapeError(
                 f"current image is {rgb.shape[1]}x{rgb.shape[0]}, intrinsics say "
                 f"{self.intrinsics.width}x{self.intrinsics.height}"
             )
-        depth = np.asarray(depth)
-        if depth.shape != rgb.shape[:2]:
-            raise ShapeError(f"depth {depth.shape} does not match the image {rgb.shape[:2]}")
+        if not callable(depth):
+            depth = np.asarray(depth)
+            if depth.shape != rgb.shape[:2]:
+                raise ShapeError(f"depth {depth.shape} does not match the image {rgb.shape[:2]}")
         corr = self.match(rgb, mask)
         t1 = time.perf_counter()
         res = ibvs_step(

@@ -75,13 +75,17 @@ def se3_exp(twist: np.ndarray) -> np.ndarray:
     W = _hat(w)
     if a < _SMALL_ANGLE:
         a2 = a * a
+        s = 1.0 - a2 / 6.0 + a2**2 / 120.0 - a2**3 / 5040.0  # sin a / a
         b = 0.5 - a2 / 24.0 + a2**2 / 720.0 - a2**3 / 40320.0  # (1 - cos a) / a^2
         c = 1.0 / 6.0 - a2 / 120.0 + a2**2 / 5040.0 - a2**3 / 362880.0  # (a - sin a) / a^3
     else:
+        s = np.sin(a) / a
         b = 2.0 * np.sin(0.5 * a) ** 2 / a**2  # (1 - cos a) / a^2 without cancellation
         c = (a - np.sin(a)) / a**3
-    V = np.eye(3) + b * W + c * (W @ W)
-    return make_T(Rotation.from_rotvec(w).as_matrix(), V @ v)
+    W2 = W @ W
+    R = np.eye(3) + s * W + b * W2  # Rodrigues
+    V = np.eye(3) + b * W + c * W2
+    return make_T(R, V @ v)
 
 
 def se3_log(T: np.ndarray) -> np.ndarray:

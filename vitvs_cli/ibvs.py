@@ -93,9 +93,16 @@ def clamp_twist(v: np.ndarray, max_velocity: float) -> np.ndarray:
     return v * (max_velocity / m) if m > max_velocity else v
 
 
-def sample_depth(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """Depth (H, W) metres at pixels (N, 2) (u, v), nearest pixel; outside the image -> NaN."""
+def sample_depth(depth, px: np.ndarray) -> np.ndarray:
+    """Depth (H, W) metres at pixels (N, 2) (u, v), nearest pixel; outside the image -> NaN.
+
+    `depth` may also be a function px (N, 2) -> Z (N,) (analytic depth of a simulator)."""
     px = np.asarray(px, np.float64).reshape(-1, 2)
+    if callable(depth):
+        Z = np.asarray(depth(px), np.float64).reshape(-1)
+        if Z.shape != (len(px),):
+            raise ShapeError(f"depth function returned {Z.shape} values for {len(px)} pixels")
+        return Z
     h, w = depth.shape
     u = np.rint(px[:, 0]).astype(np.int64)
     v = np.rint(px[:, 1]).astype(np.int64)
@@ -131,13 +138,14 @@ def ibvs_step(
     """One IBVS step from matched pixels and the current depth image.
 
     desired_px, current_px: (N, 2) (u, v) in the desired and current image (same camera).
-    depth: (H, W) metric Z of the current image; 0 or NaN = unknown, such points are dropped.
+    depth: (H, W) metric Z of the current image, or a function px (N, 2) -> Z (N,); 0 or NaN =
+    unknown, such points are dropped.
     """
     desired_px = np.asarray(desired_px, np.float64).reshape(-1, 2)
     current_px = np.asarray(current_px, np.float64).reshape(-1, 2)
     if desired_px.shape != current_px.shape:
         raise ShapeError(f"ibvs: desired {desired_px.shape} vs current {current_px.shape}")
-    if depth.shape != intrinsics.size:
+    if not callable(depth) and depth.shape != intrinsics.size:
         raise ShapeError(f"ibvs: depth {depth.shape} does not match intrinsics {intrinsics.size}")
     Z = sample_depth(depth, current_px)
     used = np.isfinite(Z) & (Z > 0)

@@ -30,13 +30,14 @@ def _check_exists(path: Path) -> None:
         raise InputFileError(path, "is a directory, expected a file")
 
 
-def check_rgb(image: np.ndarray, name: str = "image") -> np.ndarray:
-    """Require an (H, W, 3) uint8 RGB array."""
+def check_rgb(image: np.ndarray, name: str = "image", grey_ok: bool = False) -> np.ndarray:
+    """Require an (H, W, 3) uint8 RGB array (or, with grey_ok, an (H, W) uint8 grey one)."""
     image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+    is_grey = grey_ok and image.ndim == 2
+    if (not is_grey and (image.ndim != 3 or image.shape[2] != 3)) or image.dtype != np.uint8:
+        expected = "(H, W, 3) uint8 RGB or (H, W) uint8 grey" if grey_ok else "(H, W, 3) uint8 RGB"
         raise ShapeError(
-            f"{name}: expected an (H, W, 3) uint8 RGB array, got shape {image.shape} "
-            f"dtype {image.dtype}"
+            f"{name}: expected an {expected} array, got shape {image.shape} dtype {image.dtype}"
         )
     if image.shape[0] < 2 or image.shape[1] < 2:
         raise ShapeError(f"{name}: {image.shape[1]}x{image.shape[0]} px is too small")

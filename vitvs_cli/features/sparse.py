@@ -42,9 +42,10 @@ class SparseMatcher:
             self._norm, self._max = cv2.NORM_HAMMING, 486.0
         self._bf = cv2.BFMatcher(self._norm, crossCheck=True)
 
-    def detect(self, rgb: np.ndarray, mask: np.ndarray | None = None):
-        """(keypoints (M, 2) float64 (u, v), descriptors (M, D) or None)."""
-        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    def detect(self, image: np.ndarray, mask: np.ndarray | None = None):
+        """(keypoints (M, 2) float64 (u, v), descriptors (M, D) or None) of an (H, W, 3) RGB
+        or (H, W) grey uint8 image (the detectors work in grey)."""
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
         kps, desc = self._det.detectAndCompute(gray, _mask_u8(mask))
         pts = np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
         return pts, desc

@@ -21,8 +21,6 @@ and in the texture alike (this is also OpenCV's convention for warpPerspective).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
@@ -34,18 +32,49 @@ from .scene import SceneConfig
 _MIN_INV_DEPTH = 1e-6
 
 
-@dataclass(frozen=True)
 class Frame:
-    """One rendered view.
+    """One rendered view. Depth and mask are computed on first access (most consumers need
+    neither as an image: the servo loop reads depth at the matched pixels with `depth_at`).
 
-    rgb: (H, W, 3) uint8 RGB.
+    image: (H, W, 3) uint8 RGB, or (H, W) uint8 grey for a grey render.
+    rgb: the colour image (ValueError for a grey render).
     depth: (H, W) float32, metres along the optical axis; 0 where the plane is not seen.
     mask: (H, W) bool, True where the pixel sees the poster (not the background).
     """
 
-    rgb: np.ndarray
-    depth: np.ndarray
-    mask: np.ndarray
+    __slots__ = ("image", "_renderer", "_T", "_depth", "_mask")
+
+    def __init__(self, image, renderer: PosterRenderer, T: np.ndarray, mask=None):
+        self.image = image
+        self._renderer, self._T = renderer, T
+        self._depth, self._mask = None, mask
+
+    @property
+    def is_grey(self) -> bool:
+        return self.image.ndim == 2
+
+    @property
+    def rgb(self) -> np.ndarray:
+        if self.is_grey:
+            raise ValueError("this frame was rendered in grey; render with grey=False for colour")
+        return self.image
+
+    @property
+    def depth(self) -> np.ndarray:
+        if self._depth is None:
+            self._depth = self._renderer._depth(self._T)
+        return self._depth
+
+    @property
+    def mask(self) -> np.ndarray:
+        if self._mask is None:
+            self._mask = self._renderer._mask(self._T)
+        return self._mask
+
+    def depth_at(self, px: np.ndarray) -> np.ndarray:
+        """Depth at pixels (N, 2) (u, v): the depth image's value at the nearest pixel, NaN
+        outside the image, without building the image."""
+        return self._renderer.depth_at(self._T, px)
 
 
 def check_texture(texture: np.ndarray, name: str = "texture") -> np.ndarray:
@@ -54,17 +83,23 @@ def check_texture(texture: np.ndarray, name: str = "texture") -> np.ndarray:
 
 
 class PosterRenderer:
-    """Renders (rgb, depth, mask) of the poster scene for any camera pose.
+    """Renders views of the poster scene (colour or grey; depth and mask) for any camera pose.
 
     Everything that does not depend on the pose is computed once here: the texture with an
-    opaque alpha channel (the warped alpha gives the poster mask in the same warp), the
-    texture-to-world map, the normalized coordinate of every pixel column and row.
+    opaque alpha channel (the warped alpha gives the poster mask in the same warp), its grey
+    version, the texture-to-world map, the normalized coordinate of every pixel column and row.
+
+    A grey render (`grey=True`, for consumers that work in grey: the classical baselines) warps
+    the grey texture: bilinear warping and the RGB-to-grey conversion are both linear, so it
+    equals the grey of the colour render up to rounding (at most 1 grey level), at a third of
+    the cost.
 
     Example:
         renderer = PosterRenderer(load_scene())
         frame = renderer.render(T_world_cam)
-        frame_perturbed = renderer.render(T_world_cam, texture=perturbed)  # one-off texture
-        run_renderer = renderer.with_texture(perturbed)  # same texture for a whole run
+        frame.rgb, frame.depth, frame.mask, frame.depth_at(pixels)
+        grey = renderer.render(T_world_cam, grey=True).image
+        run_renderer = renderer.with_texture(perturbed)  # the same scene, another texture
     """
 
     def __init__(self, scene: SceneConfig | None = None, texture: np.ndarray | None = None):
@@ -74,26 +109,28 @@ class PosterRenderer:
         self.size = intr.size  # (H, W)
         self._x = ((np.arange(intr.width) - intr.cx) / intr.fx).astype(np.float32)[None, :]
         self._y = ((np.arange(intr.height) - intr.cy) / intr.fy).astype(np.float32)[:, None]
-        g = int(self.scene.background_grey)
+        self._grey_value = int(self.scene.background_grey)
+        g = self._grey_value
         self._border = (g, g, g, 0)
         self._background = np.full((intr.height, intr.width, 3), g, np.uint8)
         # The four pixel-centre corners of the image, as rays (4, 3), to classify a pose fast.
         w1, h1 = intr.width - 1, intr.height - 1
         px = np.array([[0, 0], [w1, 0], [w1, h1], [0, h1]], float)
         self._corner_rays = np.column_stack([intr.normalize(px), np.ones(4)])
-        tex = self.scene.load_texture() if texture is None else texture
-        self.texture, self._rgba, self._M = self._prepare(tex)
+        self._set_texture(self.scene.load_texture() if texture is None else texture)
 
-    def _prepare(self, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        texture = check_texture(texture)
-        rgba = cv2.cvtColor(np.ascontiguousarray(texture), cv2.COLOR_RGB2RGBA)
-        return texture, rgba, self.scene.texture_to_world(texture.shape[:2])
+    def _set_texture(self, texture: np.ndarray) -> None:
+        self.texture = check_texture(texture)
+        tex = np.ascontiguousarray(self.texture)
+        self._rgba = cv2.cvtColor(tex, cv2.COLOR_RGB2RGBA)
+        self._grey = cv2.cvtColor(tex, cv2.COLOR_RGB2GRAY)
+        self._M = self.scene.texture_to_world(texture.shape[:2])
 
     def with_texture(self, texture: np.ndarray) -> PosterRenderer:
         """A renderer of the same scene with another texture (e.g. a perturbed one)."""
         other = object.__new__(PosterRenderer)
         other.__dict__.update(self.__dict__)
-        other.texture, other._rgba, other._M = self._prepare(texture)
+        other._set_texture(texture)
         return other
 
     def homography(self, T_world_cam: np.ndarray, texture_size: tuple[int, int] | None = None):
@@ -112,56 +149,120 @@ class PosterRenderer:
         P[:, 2] -= R_cw @ T[:3, 3]
         return self.K @ P
 
-    def depth(self, T_world_cam: np.ndarray) -> np.ndarray:
-        """(H, W) float32 depth of the plane (0 where it is not seen in front of the camera)."""
-        return self._depth(_check_pose(T_world_cam))[0]
-
-    def _depth(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        """(depth, valid or None when all pixels are valid, any pixel valid)."""
-        h, w = self.size
+    def _plane(self, T: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """(n, seen): 1/Z = n . (x, y, 1) for a pixel's normalized (x, y); seen is "all",
+        "none" or "part" of the pixels seeing the plane in front of the camera."""
         s = self.scene.poster_z_m - T[2, 3]
         if s == 0.0:  # the camera centre is in the plane: it sees the plane edge-on
-            return np.zeros((h, w), np.float32), np.zeros((h, w), bool), False
-        n = T[2, :3] / s  # world +z in camera coordinates, divided by s: 1/Z = n . (x, y, 1)
+            return None, "none"
+        n = T[2, :3] / s  # world +z in camera coordinates, divided by s
         corners = self._corner_rays @ n
-        inv = (self._y * np.float32(n[1])) + (self._x * np.float32(n[0]) + np.float32(n[2]))
         if corners.min() > _MIN_INV_DEPTH:  # 1/Z is affine: positive at the corners = everywhere
-            return np.reciprocal(inv), None, True
-        if corners.max() <= _MIN_INV_DEPTH:
-            return np.zeros((h, w), np.float32), np.zeros((h, w), bool), False
-        valid = inv > _MIN_INV_DEPTH
-        depth = np.zeros((h, w), np.float32)
-        np.reciprocal(inv, out=depth, where=valid)
-        return depth, valid, True
+            return n, "all"
+        return n, ("none" if corners.max() <= _MIN_INV_DEPTH else "part")
 
-    def render(self, T_world_cam: np.ndarray, texture: np.ndarray | None = None) -> Frame:
+    def _inv_depth(self, n: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        # float32 in this exact order, so depth_at is bit-identical to the depth image
+        return (y * np.float32(n[1])) + (x * np.float32(n[0]) + np.float32(n[2]))
+
+    def _valid(self, n: np.ndarray | None, seen: str) -> np.ndarray | None:
+        """(H, W) bool of pixels seeing the plane, or None when all do."""
+        if seen == "all":
+            return None
+        if seen == "none":
+            return np.zeros(self.size, bool)
+        return self._inv_depth(n, self._x, self._y) > _MIN_INV_DEPTH
+
+    def depth(self, T_world_cam: np.ndarray) -> np.ndarray:
+        """(H, W) float32 depth of the plane (0 where it is not seen in front of the camera)."""
+        return self._depth(_check_pose(T_world_cam))
+
+    def _depth(self, T: np.ndarray) -> np.ndarray:
+        n, seen = self._plane(T)
+        if seen == "none":
+            return np.zeros(self.size, np.float32)
+        inv = self._inv_depth(n, self._x, self._y)
+        if seen == "all":
+            return np.reciprocal(inv)
+        depth = np.zeros(self.size, np.float32)
+        np.reciprocal(inv, out=depth, where=inv > _MIN_INV_DEPTH)
+        return depth
+
+    def depth_at(self, T_world_cam: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """Depth (N,) at pixels (N, 2) (u, v): the depth image's value at the nearest pixel
+        (0 where the plane is not seen), NaN outside the image."""
+        T = _check_pose(T_world_cam)
+        px = np.asarray(px, np.float64).reshape(-1, 2)
+        h, w = self.size
+        u = np.rint(px[:, 0]).astype(np.int64)
+        v = np.rint(px[:, 1]).astype(np.int64)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        Z = np.full(len(px), np.nan)
+        n, seen = self._plane(T)
+        if seen == "none":
+            Z[inside] = 0.0
+            return Z
+        inv = self._inv_depth(n, self._x[0, u[inside]], self._y[v[inside], 0])
+        z = np.zeros(len(inv), np.float32)
+        np.reciprocal(inv, out=z, where=inv > _MIN_INV_DEPTH)
+        Z[inside] = z
+        return Z
+
+    def _mask(self, T: np.ndarray) -> np.ndarray:
+        """(H, W) bool poster mask, by warping the alpha channel alone (for grey renders)."""
+        n, seen = self._plane(T)
+        if seen == "none":
+            return np.zeros(self.size, bool)
+        h, w = self.size
+        alpha = cv2.warpPerspective(
+            np.ascontiguousarray(self._rgba[:, :, 3]),
+            self._homography(T, self._M),
+            (w, h),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+        mask = alpha >= 128
+        valid = self._valid(n, seen)
+        return mask if valid is None else mask & valid
+
+    def render(
+        self, T_world_cam: np.ndarray, texture: np.ndarray | None = None, grey: bool = False
+    ) -> Frame:
         """Render the poster scene from camera pose T_world_cam (4, 4).
 
+        grey: render the (H, W) grey image instead of the (H, W, 3) RGB one (see the class).
         `texture` (H, W, 3) uint8 replaces the renderer's texture for this call only
         (use `with_texture` to avoid preparing it again on every call).
         """
         T = _check_pose(T_world_cam)
-        rgba, M = self._rgba, self._M
         if texture is not None:
-            _, rgba, M = self._prepare(texture)
-        depth, valid, any_valid = self._depth(T)
+            return self.with_texture(texture).render(T, grey=grey)
+        n, seen = self._plane(T)
         h, w = self.size
-        if not any_valid:
-            return Frame(self._background.copy(), depth, np.zeros((h, w), bool))
-        out = cv2.warpPerspective(
-            rgba,
-            self._homography(T, M),
-            (w, h),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=self._border,
-        )
-        rgb = cv2.cvtColor(out, cv2.COLOR_RGBA2RGB)
-        mask = cv2.extractChannel(out, 3) >= 128  # alpha: 255 on the poster, 0 off it
+        g = self._grey_value
+        if seen == "none":
+            image = np.full((h, w), g, np.uint8) if grey else self._background.copy()
+            return Frame(image, self, T, np.zeros((h, w), bool))
+        H = self._homography(T, self._M)
+        flags, border = cv2.INTER_LINEAR, cv2.BORDER_CONSTANT
+        mask = None
+        if grey:
+            image = cv2.warpPerspective(
+                self._grey, H, (w, h), flags=flags, borderMode=border, borderValue=g
+            )
+        else:
+            out = cv2.warpPerspective(
+                self._rgba, H, (w, h), flags=flags, borderMode=border, borderValue=self._border
+            )
+            image = cv2.cvtColor(out, cv2.COLOR_RGBA2RGB)
+            mask = cv2.extractChannel(out, 3) >= 128  # alpha: 255 on the poster, 0 off it
+        valid = self._valid(n, seen)
         if valid is not None:
-            rgb[~valid] = self._background[0, 0]
-            mask &= valid
-        return Frame(rgb, depth, mask)
+            image[~valid] = g
+            if mask is not None:
+                mask &= valid
+        return Frame(image, self, T, mask)
 
 
 def _check_pose(T: np.ndarray) -> np.ndarray:

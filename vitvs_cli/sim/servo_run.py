@@ -179,11 +179,14 @@ class World:
         self.renderer = PosterRenderer(scene, self.texture)
         self.T_goal = scene.T_world_desired
         self.desired = self.renderer.render(self.T_goal)
+        # The classical baselines work in grey: they get grey renders (a third of the cost).
+        self.grey = cfg.method in ("sift", "orb", "akaze")
         self._controller = None
         if cfg.method in ("vitvs", "sift", "orb", "akaze"):
             from ..controller import ViTVS
 
-            self._controller = ViTVS(self.desired.rgb, scene.intrinsics, cfg.controller_config())
+            desired = self.renderer.render(self.T_goal, grey=True) if self.grey else self.desired
+            self._controller = ViTVS(desired.image, scene.intrinsics, cfg.controller_config())
         elif cfg.method == "dvs":
             from .dvs import DvsConfig, PhotometricVS
 
@@ -256,16 +259,18 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> Ru
             ok, e, n = True, float("nan"), 0
             step = None
         else:
-            frame = renderer.render(T)
+            frame = renderer.render(T, grey=world.grey)
             t1 = time.perf_counter()
-            step = ctrl.step(frame.rgb, frame.depth)
+            # depth only at the matched pixels (the depth image's values, without the image)
+            step = ctrl.step(frame.image, frame.depth if cfg.method == "dvs" else frame.depth_at)
             v, ok = step.twist, step.ok
             e, n = (step.error_norm if ok else float("nan")), len(step.correspondences)
             for k, s in step.timings.items():
                 stage_sums[k] = stage_sums.get(k, 0.0) + s
         t2 = time.perf_counter()
         if recorder is not None and step is not None:
-            recorder.step(it, T, frame, step)  # the pose the frame was rendered at
+            shown = renderer.render(T) if frame.is_grey else frame  # recordings in colour
+            recorder.step(it, T, shown, step)  # the pose the frame was rendered at
         t3 = time.perf_counter()
         T = apply_camera_twist(T, v, cfg.dt)
         t4 = time.perf_counter()
@@ -278,14 +283,14 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> Ru
         errs.append(e)
         npairs.append(n)
         lost = 0 if ok else lost + 1
-        calm = calm + 1 if ok and np.linalg.norm(v) < cfg.settle_velocity else 0
+        calm = calm + 1 if ok and np.sqrt(v @ v) < cfg.settle_velocity else 0
         if lost >= cfg.lost_window:
             reason = "lost"
             break
         if calm >= cfg.settle_window:
             reason = "settled"
             break
-        if pose_error(T, T_goal)[0] > cfg.divergence_factor * t_init:
+        if np.linalg.norm(T[:3, 3] - T_goal[:3, 3]) > cfg.divergence_factor * t_init:
             reason = "diverged"
             break
     poses = np.stack(poses)

@@ -1,0 +1,70 @@
+"""Simulator overhead of servo-sim per ORB iteration (a benchmark, not a test).
+
+    .venv/bin/python commands/bench_overhead.py [--method orb] [--poses 8] [--threads 1]
+
+Runs the first N benchmark poses one after another in this process, exactly as a servo-sim
+worker does (run, PBVS reference, metrics, trajectory file), and times each whole run. The
+overhead is everything but feature extraction and matching: whole-run wall time minus the
+controller's own feature + matching time, per iteration. --threads 1 is what every
+`--workers N` process uses; 0 leaves OpenCV its own choice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
+
+from vitvs_cli.sim.scene import load_scene
+from vitvs_cli.sim.servo_run import ServoConfig, World, run_one, save_arrays, start_poses
+
+FEATURE_STAGES = ("preprocess", "backbone", "binning", "matching")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", default="orb", choices=("orb", "akaze", "sift"))
+    ap.add_argument("--poses", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads (0: OpenCV's)")
+    args = ap.parse_args()
+    if args.threads > 0:
+        cv2.setNumThreads(args.threads)
+    cfg = ServoConfig(method=args.method)
+    world = World(load_scene(), cfg)
+    poses = start_poses(cfg, args.poses)
+    run_one(world, 0, poses[0])  # warm-up
+    iters = wall = 0.0
+    stages: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, T in enumerate(poses):
+            t0 = time.perf_counter()
+            res = run_one(world, i, T)
+            save_arrays(Path(tmp) / f"run_{i:04d}.npz", res.arrays)
+            wall += time.perf_counter() - t0
+            n = res.record["iterations"]
+            iters += n
+            for k, ms in res.record["time_per_iteration_ms"].items():
+                stages[k] = stages.get(k, 0.0) + ms * n
+    feat = sum(stages.get(k, 0.0) for k in FEATURE_STAGES)  # ms in total
+    per_it = 1e3 * wall / iters
+    over = per_it - feat / iters
+    print(
+        f"{args.method}, {args.poses} poses, {int(iters)} iterations, cv2 threads "
+        f"{cv2.getNumThreads()}: {per_it:.3f} ms per iteration, features + matching "
+        f"{feat / iters:.3f} ms, simulator overhead {over:.3f} ms = {100 * over / per_it:.1f}% "
+        "of an iteration"
+    )
+    print(
+        "  measured stages per iteration (ms): "
+        + ", ".join(f"{k} {v / iters:.3f}" for k, v in stages.items() if v > 0)
+    )
+
+
+if __name__ == "__main__":
+    main()
