@@ -43,6 +43,31 @@ def test_orb_ibvs_converges(run_id):
     assert np.all(res.arrays["pairs"] == 24)
 
 
+def test_orb_recording_shows_colour_and_replays_the_same_run():
+    # ORB runs on grey renders; a recorder gets colour frames of the same poses, and recording
+    # does not change the run (what --record failed relies on when it replays).
+    cfg = ServoConfig(method="orb", max_iterations=15)
+    world = World(load_scene(), cfg)
+    T_start = start_poses(cfg, 1)[0]
+
+    class Recorder:
+        def __init__(self):
+            self.frames = []
+
+        def step(self, it, T, frame, step):
+            self.frames.append((T, frame.rgb))
+
+    rec = Recorder()
+    a = run_one(world, 0, T_start)
+    b = run_one(world, 0, T_start, rec)
+    np.testing.assert_array_equal(a.arrays["poses"], b.arrays["poses"])
+    assert len(rec.frames) == 15
+    T, rgb = rec.frames[3]
+    np.testing.assert_array_equal(T, a.arrays["poses"][3])
+    assert rgb.shape == (480, 640, 3)
+    np.testing.assert_array_equal(rgb, world.renderer.render(T).rgb)
+
+
 def test_vitvs_dense_sift_with_rotation_compensation():
     # Upright dense-SIFT cannot match across a 90-degree roll: the loop only converges if
     # rotation compensation first rolls the camera back (the paper's 500 poses are harder
