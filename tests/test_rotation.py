@@ -22,6 +22,14 @@ def test_rotate_image_is_counter_clockwise():
     assert rotate_image(rotate_image(im, 90), -90).tolist() == im.tolist()
 
 
+def test_rotate_image_interpolates_grey_and_keeps_masks_binary():
+    grey = np.tile(np.arange(0, 200, 2, dtype=np.uint8), (100, 1))  # even values only
+    r = rotate_image(grey, 45, border=128)
+    assert (r % 2 == 1).any()  # bilinear blends neighbours; nearest would keep them even
+    m = rotate_image(grey > 100, 45)
+    assert m.dtype == bool
+
+
 # Three textures that differ in kind: the built-in poster, a coarser poster of another seed,
 # and a smooth-noise-only texture with a few lines.
 def _textures():

@@ -55,14 +55,15 @@ def rotate_image(image: np.ndarray, angle_deg: float, border: int = 0) -> np.nda
     """Rotate counter-clockwise (as displayed) about the image centre.
 
     Multiples of 90 degrees are exact (np.rot90; width and height swap for 90 and -90);
-    other angles keep the size and fill the corners with `border`.
+    other angles keep the size and fill the corners with `border`. Colour and grey images are
+    interpolated bilinearly, bool masks by nearest neighbour.
     """
     q = angle_deg / 90.0
     if abs(q - round(q)) < 1e-9:
         return np.ascontiguousarray(np.rot90(image, k=int(round(q)) % 4))
     h, w = image.shape[:2]
     M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle_deg, 1.0)
-    interp = cv2.INTER_NEAREST if image.dtype == bool or image.ndim == 2 else cv2.INTER_LINEAR
+    interp = cv2.INTER_NEAREST if image.dtype == bool else cv2.INTER_LINEAR  # masks: nearest
     src = image.astype(np.uint8) if image.dtype == bool else image
     out = cv2.warpAffine(src, M, (w, h), flags=interp, borderValue=border)
     return out.astype(bool) if image.dtype == bool else out
