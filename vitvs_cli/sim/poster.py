@@ -91,8 +91,8 @@ class PosterRenderer:
 
     A grey render (`grey=True`, for consumers that work in grey: the classical baselines) warps
     the grey texture: bilinear warping and the RGB-to-grey conversion are both linear, so it
-    equals the grey of the colour render up to rounding (at most 1 grey level), at a third of
-    the cost.
+    equals the grey of the colour render up to rounding (1 grey level; more only along the
+    poster's edge, where the colour warp blends with the background), at about half the cost.
 
     Example:
         renderer = PosterRenderer(load_scene())
