@@ -5,6 +5,10 @@ This module imports nothing of the simulators, so a reader of the logs needs onl
 Units are in the names (_m, _mm, _deg, _cm, _ms, _s). `SCHEMA_VERSION` of each class is
 written to config.json ("records") and changes whenever a field changes meaning or goes.
 Optional fields (OPTIONAL) are left out of the line when None.
+
+READABLE of each class is the readable subset: the fields a reader (`vitvs report`) needs in
+every line. Older or hand-made records may lack the rest; the simulators always write them all.
+Each class's ID, OK, OPTIONAL and READABLE are checked against its fields at import.
 """
 
 from __future__ import annotations
@@ -14,12 +18,15 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 
-class _Record:
+class Record:
+    """Base of the record classes: the schema as class constants, the line as fields."""
+
     KIND: ClassVar[str]
     SCHEMA_VERSION: ClassVar[int]
     ID: ClassVar[str]  # the field that numbers the items ("run", "trial")
     OK: ClassVar[str]  # the field that says the item succeeded
     OPTIONAL: ClassVar[tuple[str, ...]] = ()
+    READABLE: ClassVar[tuple[str, ...]]  # the fields a reader needs (a subset of fields())
 
     def __getitem__(self, key: str):
         """record["converged"] reads like the JSON line does."""
@@ -45,6 +52,17 @@ class _Record:
         return tuple(n for n in cls.fields() if n not in cls.OPTIONAL)
 
     @classmethod
+    def readable(cls) -> tuple[str, ...]:
+        """The readable subset, in the order of the line: the fields every line read back
+        must have (older or hand-made lines may lack the others)."""
+        return tuple(n for n in cls.fields() if n in cls.READABLE)
+
+    @classmethod
+    def missing(cls, obj: dict) -> tuple[str, ...]:
+        """The readable fields that the JSON object `obj` lacks (empty: it reads)."""
+        return tuple(n for n in cls.readable() if n not in obj)
+
+    @classmethod
     def schema(cls) -> dict:
         """For config.json: which records the directory holds."""
         return {"kind": cls.KIND, "version": cls.SCHEMA_VERSION}
@@ -59,7 +77,7 @@ def rotation_record(result, **extra) -> dict:
 
 
 @dataclass
-class ServoRunRecord(_Record):
+class ServoRunRecord(Record):
     """One servo-sim run (see vitvs_cli/sim/metrics.py for the metrics).
 
     rotation: rotation_record() of rotation compensation, or None without it.
@@ -72,6 +90,18 @@ class ServoRunRecord(_Record):
     ID = "run"
     OK = "converged"
     OPTIONAL = ("recording_note",)
+    READABLE = (
+        "run",
+        "stop_reason",
+        "iterations",
+        "initial_error_m",
+        "initial_error_deg",
+        "end_error_mm",
+        "end_error_deg",
+        "converged",
+        "ape_cm",
+        "ape_deg",
+    )
 
     run: int
     label: str
@@ -95,11 +125,12 @@ class ServoRunRecord(_Record):
 
 
 @dataclass
-class GraspTrialRecord(_Record):
+class GraspTrialRecord(Record):
     """One grasp-sim trial (see vitvs_cli/sim/grasp/trial.py for the procedure).
 
     rotation: {angle_deg, ideal_deg, error_deg, scores, seconds, [executed_deg, reached]} or
     None. object_start (task grasp) or base_offset (task box): the trial's random draw.
+    task: one of TASKS; task_of() reads it from older lines too.
     """
 
     KIND = "grasp-sim trial"
@@ -107,6 +138,11 @@ class GraspTrialRecord(_Record):
     ID = "trial"
     OK = "success"
     OPTIONAL = ("object_start", "base_offset", "recording_note")
+    READABLE = ("trial", "category", "instance", "backbone", "success", "failure_reason")
+    #: the tasks grasp-sim writes (scene kinds)
+    TASKS = ("grasp", "box")
+    #: older names of a task (and box categories of lines without a task) -> the task
+    TASK_ALIASES = {"box_lifting": "box", "box-lifting": "box"}
 
     trial: int
     task: str
@@ -138,3 +174,35 @@ class GraspTrialRecord(_Record):
     wall_time_s: float
     time_per_iteration_ms: dict
     recording_note: str | None = None
+
+    @classmethod
+    def task_of(cls, obj: dict) -> str:
+        """The task of a trial line by the name grasp-sim writes ("grasp", "box").
+
+        Older names ("box_lifting", "box-lifting") read as "box"; a line without a task is
+        box lifting when its category is "box" (or an older name of it), else grasping.
+        Any other task is returned as written.
+        """
+        task = obj.get("task")
+        if not task:
+            cat = str(obj.get("category")).lower()
+            task = "box" if cat == "box" or cat in cls.TASK_ALIASES else "grasp"
+        return cls.TASK_ALIASES.get(task, task)
+
+
+def check_schema(cls: type[Record]) -> None:
+    """ID, OK, OPTIONAL and READABLE name fields of the class (a TypeError at import if not)."""
+    fields = set(cls.fields())
+    named = {"ID": (cls.ID,), "OK": (cls.OK,), "OPTIONAL": cls.OPTIONAL, "READABLE": cls.READABLE}
+    for what, names in named.items():
+        unknown = [n for n in names if n not in fields]
+        if unknown:
+            raise TypeError(f"{cls.__name__}.{what} names no field: {', '.join(unknown)}")
+    lacking = [n for n in (cls.ID, cls.OK) if n not in cls.READABLE]
+    if lacking or set(cls.READABLE) & set(cls.OPTIONAL):
+        raise TypeError(f"{cls.__name__}.READABLE must hold ID and OK and no OPTIONAL field")
+
+
+RECORD_TYPES: tuple[type[Record], ...] = (ServoRunRecord, GraspTrialRecord)
+for _cls in RECORD_TYPES:
+    check_schema(_cls)
