@@ -13,6 +13,7 @@ import pytest
 from vitvs_cli.cli import main
 from vitvs_cli.errors import InputFileError
 from vitvs_cli.geometry import make_T
+from vitvs_cli.records import GraspTrialRecord, ServoRunRecord
 from vitvs_cli.report import (
     PAPER_TABLE1,
     find_logs,
@@ -29,6 +30,7 @@ from vitvs_cli.sim.scene import R_WORLD_DOWN, SceneConfig
 from vitvs_cli.sim.servo_run import ServoConfig
 
 SCENE = SceneConfig().to_dict()
+GOLDEN_GRASP = Path(__file__).parent / "data" / "golden" / "grasp_dense_sift.jsonl"
 T_GOAL = make_T(R_WORLD_DOWN, np.array([0.0, 0.0, 0.61]))
 
 
@@ -308,6 +310,71 @@ def test_table2_counts_successes_per_instance_category_and_reasons(tmp_path):
     assert notes and "duplicate" in notes[0]
 
 
+@pytest.mark.parametrize("missing", GraspTrialRecord.readable())
+def test_a_trial_line_missing_a_readable_field_is_refused_naming_file_and_line(tmp_path, missing):
+    f = tmp_path / "trials.jsonl"
+    lines = [dict(t) for t in TRIALS[:3]]
+    del lines[2][missing]
+    f.write_text("".join(json.dumps(t) + "\n" for t in lines))
+    with pytest.raises(InputFileError, match=rf"trials\.jsonl: line 3: not a grasp-sim trial "
+                       rf"record \(missing {missing}\)$"):  # fmt: skip
+        read_trials([f], [])
+
+
+@pytest.mark.parametrize("task", ["box", "box_lifting", "box-lifting", None])
+def test_box_lifting_reads_under_every_name_it_was_logged_with(tmp_path, task):
+    """grasp-sim writes task "box"; older logs say "box_lifting" or give only the category."""
+    trials = [t if t["category"] != "box" else {**t, "task": task} for t in TRIALS]
+    f = tmp_path / "trials.jsonl"
+    f.write_text("".join(json.dumps(t) + "\n" for t in trials))
+    read = read_trials([f], [])
+    assert [t["task"] for t in read] == ["grasp"] * 6 + ["box"] * 2
+    ref = tmp_path / "ref.jsonl"
+    ref.write_text("".join(json.dumps(t) + "\n" for t in TRIALS))  # no task at all
+    assert table2(read) == table2(read_trials([ref], []))
+    assert "| dinov2_vits14 | box_lifting | dropped | 1 |" in table2(read)["md"]
+    assert "box_lifting,box,all,dinov2_vits14,2,1,50,dropped: 1" in table2(read)["csv"]
+
+
+def grasp_sim_trials() -> list[dict]:
+    """Whole grasp-sim trial lines: the golden ones (timings restored), other backbones, a box."""
+    base = [json.loads(x) for x in GOLDEN_GRASP.read_text().splitlines()]
+    out = []
+    for i, r in enumerate(base):
+        out.append({**r, "wall_time_s": 10.0 + i})
+        out.append({**r, "backbone": "dinov2_vits14", "success": True, "failure_reason": None,
+                    "wall_time_s": 30.0})  # fmt: skip
+    box = {**base[0], "task": "box", "category": "box", "instance": "box", "reference": "box"}
+    out.append({**box, "trial": 7, "success": True, "failure_reason": None, "wall_time_s": 20.0})
+    out.append({**box, "trial": 8, "grasp": {"tcp_error_mm": None}, "wall_time_s": 0.5})
+    return out
+
+
+def test_grasp_sim_prints_the_table_ii_that_report_writes(tmp_path):
+    from vitvs_cli.sim.grasp.run import format_table
+
+    trials = grasp_sim_trials()
+    f = tmp_path / "g" / "trials.jsonl"
+    f.parent.mkdir()
+    f.write_text("".join(json.dumps(t) + "\n" for t in trials))
+    write_report([f.parent], tmp_path / "rep")
+    written = (tmp_path / "rep" / "table2.md").read_text()
+    head = "# Table II: grasp successes (successes/trials)\n\n"
+    assert written.startswith(head)
+    printed = format_table(trials)
+    table, tail = printed.split("\n\ngrasps executed: ")
+    assert table == written[len(head) :].rstrip("\n")
+    assert "| mug | mug_black | 0/1 (0%) | 1/1 (100%) |" in table
+    assert "| dense-sift | box_lifting | not_converged | 1 |" in table
+    assert "| dense-sift | 1/2 (50%) |" in table  # box lifting
+    # grasp-sim adds what its own records hold: fingertip error 5.56, 5.56, 9.02, 9.02, 5.56 mm
+    # and tilt 2.66, 2.66, 8.30, 8.30, 2.66 deg (5 grasps executed), wall times 10 30 11 30 20 0.5
+    assert (
+        tail
+        == "5/6; median at the fingertips 5.6 mm, tilt 2.7 deg; median wall time a trial 15.5 s"
+    )
+
+
 def timing(backbone, size, beta, ms, method="vitvs", machine="test machine"):
     return {
         "kind": "frame_rate",
@@ -457,8 +524,30 @@ def test_report_reads_files_only_and_never_imports_the_simulators():
     assert out.stdout.strip() == "[]"
     from vitvs_cli.report import inputs
 
-    # the run record's keys are listed in one place only
+    # the record keys a reader needs are listed in vitvs_cli.records only (Record.READABLE)
     src = "".join(p.read_text() for p in Path(inputs.__file__).parent.glob("*.py"))
-    assert (
-        src.count("RUN_FIELDS = (") == 1 and "RUN_FIELDS = (" in Path(inputs.__file__).read_text()
-    )
+    for name in ("RUN_FIELDS", "TRIAL_FIELDS", "READABLE =", '"initial_error_m",', '"instance",'):
+        assert name not in src, name
+
+
+@pytest.mark.parametrize("missing", ServoRunRecord.readable())
+def test_a_run_line_missing_a_readable_field_is_refused_naming_file_and_line(tmp_path, missing):
+    cfg = ServoConfig(method="orb")
+    recs = make_records(cfg)
+    del recs[1][missing]
+    d = make_run_dir(tmp_path / "x", cfg, recs, traj=False)
+    with pytest.raises(InputFileError, match=rf"runs\.jsonl: line 2: not a servo-sim run record "
+                       rf"\(missing {missing}\)$"):  # fmt: skip
+        read_run_dir(d, [])
+
+
+def test_a_run_line_with_only_the_readable_fields_reads(tmp_path):
+    """Older or hand-made records: the fields outside ServoRunRecord.readable() may be absent."""
+    cfg = ServoConfig(method="orb")
+    recs = [{k: r[k] for k in ServoRunRecord.readable()} for r in make_records(cfg)]
+    assert set(ServoRunRecord.required()) - set(recs[0])  # some required fields are absent
+    d = make_run_dir(tmp_path / "x", cfg, recs)
+    (g,) = group_runs([read_run_dir(d, [])], [])
+    assert len(g.records) == len(ROWS)
+    t = table1([g], with_paper=False)
+    assert "| 4 (3 conv.) | 75.0% | 2.00 ± 0.82 |" in t["md"]

@@ -11,7 +11,7 @@ from test_report import csv_rows, groups_of, make_records, make_run_dir
 from vitvs_cli.report import PAPER_TABLE1, PAPER_TABLE2, paper_match, row_facts, table1_vs_paper
 from vitvs_cli.report.paper import COLUMN_KEYS, SOURCES, quoted_table1_md
 from vitvs_cli.sim.servo_run import ServoConfig
-from vitvs_cli.summary import summarize
+from vitvs_cli.summary import summarize, task_label
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -99,7 +99,7 @@ def test_readme_table_equals_the_transcribed_table_cell_by_cell():
 
 
 def test_table2_quoted_equals_the_transcribed_table():
-    got = {(task, cat): f"{k}/{n}" for task, cat, k, n in PAPER_TABLE2}
+    got = {(task_label(task), cat): f"{k}/{n}" for task, cat, k, n in PAPER_TABLE2}
     assert got == FIXTURE_T2
 
 

@@ -1,17 +1,25 @@
-"""Per-configuration summary of servo-benchmark runs, shared by the simulators and `report`.
+"""Summaries of benchmark records, shared by the simulators and `report`.
 
-Neither side owns it: `sim/` writes run records, `report/` reads them, and both summarise a list
-of records the same way. Pure functions on plain dicts; nothing here imports `sim` or `report`.
+Neither side owns it: `sim/` writes run and trial records, `report/` reads them, and both
+summarise a list of records the same way. Pure functions on plain dicts (record lines as
+vitvs_cli.records describes them); nothing here imports `sim` or `report`.
 
-summarize: convergence rate over all runs; end error, APE, length ratio and iterations as
-mean +- population std over the converged runs (NaN where no value is finite).
+summarize / format_table (Table I): convergence rate over all runs; end error, APE, length ratio
+and iterations as mean +- population std over the converged runs (NaN where no value is finite).
+table2 (Table II): grasp-sim trial successes per instance and category, failure reasons, box
+lifting; printed by grasp-sim at the end of a run and written by `report`.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 from collections.abc import Iterable
 
 import numpy as np
+
+from .records import GraspTrialRecord
 
 #: record keys summarised as mean +- std over the converged runs, in table order.
 STAT_KEYS = ("end_error_mm", "end_error_deg", "ape_cm", "ape_deg", "length_ratio", "iterations")
@@ -67,3 +75,103 @@ def format_table(groups: dict[str, dict]) -> str:
             f"| {ms(s['length_ratio'], '.3f')} | {ms(s['iterations'], '.0f')} |"
         )
     return "\n".join(rows)
+
+
+def csv_num(v) -> str:
+    """A number for a CSV cell: 6 significant digits; "" for None and non-finite floats."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return f"{v:.6g}"
+
+
+# Table II -----------------------------------------------------------------------------------
+#: how the tables name each task (records say "box", the paper's table "box lifting")
+TASK_LABELS = {"grasp": "grasp", "box": "box_lifting"}
+
+
+def task_label(task: str) -> str:
+    """The display name of a task as records name it (GraspTrialRecord.task_of)."""
+    return TASK_LABELS.get(task, task)
+
+
+def table2(trials: list[dict]) -> dict:
+    """{"md", "csv"}: grasp successes per instance and category, failure reasons, box lifting.
+
+    trials: grasp-sim trial lines (GraspTrialRecord.READABLE fields at least; the task read
+    with GraspTrialRecord.task_of, so older lines count too). Cells: successes/trials (%).
+    """
+    task_of = GraspTrialRecord.task_of
+    backbones = sorted({str(t["backbone"]) for t in trials})
+    grasp = [t for t in trials if task_of(t) != "box"]
+    boxes = [t for t in trials if task_of(t) == "box"]
+
+    def cell(ts):
+        k, n = sum(bool(t["success"]) for t in ts), len(ts)
+        return "-" if n == 0 else f"{k}/{n} ({100 * k / n:.0f}%)"
+
+    def row(*cells) -> str:
+        return "| " + " | ".join(cells) + " |"
+
+    md = [row("category", "instance", *backbones), "|---|---|" + "---|" * len(backbones)]
+    rows_csv = []
+    for cat in sorted({str(t["category"]) for t in grasp}):
+        in_cat = [t for t in grasp if str(t["category"]) == cat]
+        for inst in sorted({str(t["instance"]) for t in in_cat}):
+            ts = [t for t in in_cat if str(t["instance"]) == inst]
+            md.append(row(cat, inst, *(cell(_bb(ts, b)) for b in backbones)))
+            rows_csv += [("grasp", cat, inst, b, _bb(ts, b)) for b in backbones]
+        md.append(row(f"**{cat}**", "all", *(cell(_bb(in_cat, b)) for b in backbones)))
+        rows_csv += [("grasp", cat, "all", b, _bb(in_cat, b)) for b in backbones]
+    if grasp:
+        md.append("| **all** | " + row(*(cell(_bb(grasp, b)) for b in backbones)))
+        rows_csv += [("grasp", "all", "all", b, _bb(grasp, b)) for b in backbones]
+    else:
+        md = ["No grasping trials (only box lifting)."]
+    md += ["", "Failure reasons (grasping and box lifting, failed trials):", ""]
+    md += [row("backbone", "task", "failure reason", "count"), "|---|---|---|---|"]
+    any_fail = False
+    for b in backbones:
+        for task in GraspTrialRecord.TASKS:
+            reasons = _reasons(_bb([t for t in trials if task_of(t) == task], b))
+            for r, c in sorted(reasons.items(), key=lambda x: (-x[1], x[0])):
+                md.append(row(b, task_label(task), r, str(c)))
+                any_fail = True
+    if not any_fail:
+        md.append("| - | - | no failures | 0 |")
+    md += ["", "Box lifting:", ""]
+    if boxes:
+        md += ["| backbone | successes |", "|---|---|"]
+        for b in backbones:
+            md.append(row(b, cell(_bb(boxes, b))))
+            rows_csv.append(("box", "box", "all", b, _bb(boxes, b)))
+    else:
+        md.append("No box-lifting trials in the logs.")
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        ["task", "category", "instance", "backbone", "trials", "successes", "success_pct"]
+        + ["failure_reasons"]
+    )
+    for task, cat, inst, b, ts in rows_csv:
+        if not ts:
+            continue
+        k = sum(bool(t["success"]) for t in ts)
+        reasons = "; ".join(f"{r}: {c}" for r, c in sorted(_reasons(ts).items()))
+        w.writerow(
+            [task_label(task), cat, inst, b, len(ts), k, csv_num(100 * k / len(ts)), reasons]
+        )
+    return {"md": "\n".join(md), "csv": buf.getvalue()}
+
+
+def _bb(trials: list[dict], backbone: str) -> list[dict]:
+    return [t for t in trials if str(t["backbone"]) == backbone]
+
+
+def _reasons(trials: list[dict]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for t in trials:
+        if not t["success"]:
+            r = str(t["failure_reason"] or "unspecified")
+            out[r] = out.get(r, 0) + 1
+    return out

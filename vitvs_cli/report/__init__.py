@@ -6,10 +6,10 @@ Modules: inputs (finding and reading logs, merging shards and copies, grouping r
 This package never imports `vitvs_cli.sim`.
 """
 
+from ..summary import table2
 from .index import ReportResult, write_report
 from .inputs import (
     POOLED_FIELDS,
-    RUN_FIELDS,
     Inputs,
     RunDir,
     ServoGroup,
@@ -23,13 +23,12 @@ from .inputs import (
     unique_labels,
 )
 from .paper import PAPER_TABLE1, PAPER_TABLE2, PaperRow, paper_match
-from .tables import frame_rate_tables, table1, table1_vs_paper, table2
+from .tables import frame_rate_tables, table1, table1_vs_paper
 
 __all__ = [
     "PAPER_TABLE1",
     "PAPER_TABLE2",
     "POOLED_FIELDS",
-    "RUN_FIELDS",
     "Inputs",
     "PaperRow",
     "ReportResult",

@@ -1,11 +1,11 @@
 """`vitvs report`: the paper's tables and figures from run logs. Reads files only; never simulates.
 
 Inputs (each argument a directory, searched with its subdirectories, or a log file):
-    servo-sim run directory   config.json + runs.jsonl / runs-shard<i>of<n>.jsonl + traj/*.npz
-    grasp-sim trials          trials*.jsonl, one JSON object per trial with at least
-                              {"trial", "category", "instance", "backbone", "success",
-                              "failure_reason"}; optional "task" ("grasp", "box" or "box_lifting";
-                              a category "box", "box_lifting" or "box-lifting" means box lifting)
+    servo-sim run directory   config.json + runs.jsonl / runs-shard<i>of<n>.jsonl + traj/*.npz;
+                              each line with at least records.ServoRunRecord.readable()
+    grasp-sim trials          trials*.jsonl, one JSON object per trial with at least the
+                              fields of records.GraspTrialRecord.readable(); the task read with
+                              GraspTrialRecord.task_of (older names and category-only lines too)
     frame-rate logs           frame_rate*.jsonl from commands/frame_rate.py, one line per
                               timed configuration (see that script for the fields)
 
@@ -29,6 +29,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import InputFileError, VitvsUsageError
 from ..io import atomic_path
+from ..summary import table2
 from .inputs import (
     POOLED_FIELDS,
     _fmt_value,
@@ -52,7 +53,7 @@ from .plots import (
     plot_frame_rate,
     plot_trajectories,
 )
-from .tables import frame_rate_tables, table1, table1_vs_paper, table2
+from .tables import frame_rate_tables, table1, table1_vs_paper
 
 
 @dataclass

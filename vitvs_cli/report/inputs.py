@@ -3,8 +3,9 @@
 Reads files only. A servo-sim run directory is config.json + runs.jsonl / runs-shard<i>of<n>.jsonl
 (+ traj/*.npz); grasp-sim trials are trials*.jsonl; frame-rate logs are frame_rate*.jsonl.
 
-RUN_FIELDS is the one place that lists the keys a servo-sim run record must have (the run
-record schema, once there is one, replaces it here and nowhere else).
+The keys a run or trial line must have are the readable subset of its record class
+(vitvs_cli.records: ServoRunRecord.readable(), GraspTrialRecord.readable()); a line lacking
+one is an InputFileError naming the file and line. Older or hand-made lines may lack the rest.
 
 Rows: one per configuration (config.json's "scene" and "servo" minus POOLED_FIELDS); runs of one
 configuration from several directories and all shards are merged, a (seed, run) pair counted once.
@@ -20,27 +21,13 @@ from pathlib import Path
 
 from ..errors import InputFileError, VitvsUsageError
 from ..io import read_jsonl
+from ..records import GraspTrialRecord, Record, ServoRunRecord
 from ..runs import check_record_fields
 
 #: servo fields that do not define a row: runs differing only in these are pooled.
 POOLED_FIELDS = ("seed",)
 
-#: fields every servo-sim run record must have (written by servo_run.run_one).
-RUN_FIELDS = (
-    "run",
-    "converged",
-    "stop_reason",
-    "iterations",
-    "initial_error_m",
-    "initial_error_deg",
-    "end_error_mm",
-    "end_error_deg",
-    "ape_cm",
-    "ape_deg",
-)
-TRIAL_FIELDS = ("trial", "category", "instance", "backbone", "success", "failure_reason")
 TIMING_FIELDS = ("method", "backbone", "input_size", "beta", "control_loop_ms", "machine")
-BOX_CATEGORIES = ("box", "box_lifting", "box-lifting")
 
 _METHOD_ORDER = {"pbvs": 0, "dvs": 1, "sift": 2, "orb": 3, "akaze": 4, "vitvs": 5}
 
@@ -50,6 +37,11 @@ def _require(path: Path, lineno: int, obj: dict, names: tuple[str, ...], what: s
     missing = [n for n in names if n not in obj]
     if missing:
         raise InputFileError(path, f"line {lineno}: not a {what} (missing {', '.join(missing)})")
+
+
+def _require_record(path: Path, lineno: int, obj: dict, record: type[Record]) -> None:
+    """The line has the readable subset of `record`'s fields (records.Record.readable)."""
+    _require(path, lineno, obj, record.readable(), f"{record.KIND} record")
 
 
 @dataclass
@@ -71,8 +63,9 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
     records = []
     for f in sorted(path.glob("runs*.jsonl")):
         for i, rec in read_jsonl(f, notes):
-            _require(f, i, rec, RUN_FIELDS, "servo-sim run record")
-            check_record_fields(f, i, rec, "run", "converged")  # the id sorts, the flag counts
+            _require_record(f, i, rec, ServoRunRecord)
+            # the id sorts, the flag counts
+            check_record_fields(f, i, rec, ServoRunRecord.ID, ServoRunRecord.OK)
             records.append({**rec, "_dir": str(path)})
     return RunDir(path, config, records)
 
@@ -320,12 +313,8 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
     out, seen, dup = [], set(), 0
     for f in files:
         for i, rec in read_jsonl(f, notes):
-            _require(f, i, rec, TRIAL_FIELDS, "grasp-sim trial record")
-            task = rec.get("task") or (
-                "box_lifting" if str(rec["category"]).lower() in BOX_CATEGORIES else "grasp"
-            )
-            if task == "box":  # grasp-sim writes "box"; the tables say box_lifting
-                task = "box_lifting"
+            _require_record(f, i, rec, GraspTrialRecord)
+            task = GraspTrialRecord.task_of(rec)  # an older "box_lifting" is "box"
             ident = (str(rec["backbone"]), task, str(rec["category"]), str(rec["instance"]))
             ident += (json.dumps(rec["trial"]),)
             if ident in seen:

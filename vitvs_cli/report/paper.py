@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..summary import task_label
+
 PAPER_RUNS = 500
 PAPER_SOURCE = "paper (Scherl et al. 2025), quoted"
 PAPER_BACKBONE = "dinov2_vits14"
@@ -146,13 +148,14 @@ PAPER_TABLE1: tuple[PaperRow, ...] = (
     PaperRow(_NONE, "ViT-VS", "vitvs", True, False, False, (_conv("57.2", "note"),)),
 )
 
-#: Table II as published (successes, trials): grasping per category, box lifting.
+#: Table II as published (task as records name it, category, successes, trials): grasping per
+#: category, box lifting (shown as summary.task_label names the task).
 PAPER_TABLE2 = (
     ("grasp", "shoe", 10, 10),
     ("grasp", "mug", 9, 10),
     ("grasp", "toy car", 8, 10),
     ("grasp", "all", 27, 30),
-    ("box_lifting", "box", 20, 20),
+    ("box", "box", 20, 20),
 )
 PAPER_TABLE2_SOURCE = "page"
 
@@ -189,7 +192,7 @@ def quoted_table1_md() -> str:
 def quoted_table2_md() -> str:
     out = ["| task | category | successes (paper, quoted) |", "|---|---|---|"]
     for task, cat, k, n in PAPER_TABLE2:
-        out.append(f"| {task} | {cat} | {k}/{n} ({100 * k / n:.0f}%) |")
+        out.append(f"| {task_label(task)} | {cat} | {k}/{n} ({100 * k / n:.0f}%) |")
     return "\n".join(out)
 
 

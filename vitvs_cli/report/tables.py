@@ -1,22 +1,20 @@
-"""Tables of `vitvs report`: Table I (and ours beside the paper's), Table II, frame rate.
+"""Tables of `vitvs report`: Table I (and ours beside the paper's), frame rate.
 
 Pure functions from grouped records to {"md", "csv", ...} strings; reading is in .inputs,
 the quoted numbers in .paper. Statistics: `vitvs_cli.summary.summarize` (convergence over all runs
 of a row; end error, APE, length ratio and iterations as mean +- population std over the
-converged runs).
+converged runs). Table II is `vitvs_cli.summary.table2`, shared with grasp-sim's own print.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import math
 import statistics
-from collections import defaultdict
 
 import numpy as np
 
-from ..summary import STAT_KEYS, format_table, summarize
+from ..summary import STAT_KEYS, csv_num, format_table, summarize
 from .inputs import ServoGroup, _machine, row_facts
 from .paper import (
     COLUMN_KEYS,
@@ -64,8 +62,8 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
         row = ["measured", g.label, sv.get("method"), backbone, sv.get("perturb") or ""]
         row += [sv.get(k) for k in ("rotation_compensation", "input_size", "beta", "alpha")]
         row += [sv.get("gain"), sv.get("num_pairs"), s["runs"], s["converged"]]
-        row += [_num(100 * s["convergence_rate"])]
-        row += [_num(v) for k in _STATS for v in s[k]]
+        row += [csv_num(100 * s["convergence_rate"])]
+        row += [csv_num(v) for k in _STATS for v in s[k]]
         row += [" ".join(map(str, g.seeds)), " ".join(map(str, g.dirs))]
         w.writerow(row)
     for r in quoted:
@@ -75,10 +73,10 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
         runs = PAPER_RUNS if r.felton is False else ""  # the Felton et al. rows: not verified
         row += [rot] + [""] * 5 + [runs, ""]
         conv = r.cell("convergence_pct")
-        row += [_num(conv[0]) if conv else ""]
+        row += [csv_num(conv[0]) if conv else ""]
         for k in _STATS:
             c = r.cell(k)
-            row += ["", ""] if c is None else [_num(c[0]), _num(c[1])]
+            row += ["", ""] if c is None else [csv_num(c[0]), csv_num(c[1])]
         w.writerow(row + ["", ""])
 
     tex = [
@@ -117,94 +115,10 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     return {"md": md, "csv": buf.getvalue(), "tex": "\n".join(tex) + "\n", "summaries": summaries}
 
 
-def _num(v) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return ""
-    return f"{v:.6g}"
-
-
 def _tex_escape(s: str) -> str:
     for a, b in (("\\", "\\textbackslash{}"), ("&", "\\&"), ("%", "\\%"), ("_", "\\_")):
         s = s.replace(a, b)
     return s.replace("#", "\\#").replace("$", "\\$")
-
-
-def table2(trials: list[dict]) -> dict:
-    """{"md", "csv"}: grasp successes per instance and category, failure reasons, box lifting."""
-    backbones = sorted({str(t["backbone"]) for t in trials})
-    grasp = [t for t in trials if t["task"] != "box_lifting"]
-    boxes = [t for t in trials if t["task"] == "box_lifting"]
-
-    def cell(ts):
-        k, n = sum(bool(t["success"]) for t in ts), len(ts)
-        return "-" if n == 0 else f"{k}/{n} ({100 * k / n:.0f}%)"
-
-    md = ["| category | instance | " + " | ".join(backbones) + " |"]
-    md.append("|---|---|" + "---|" * len(backbones))
-    rows_csv = []
-    cats = sorted({str(t["category"]) for t in grasp})
-    for cat in cats:
-        in_cat = [t for t in grasp if str(t["category"]) == cat]
-        for inst in sorted({str(t["instance"]) for t in in_cat}):
-            ts = [t for t in in_cat if str(t["instance"]) == inst]
-            md.append(
-                f"| {cat} | {inst} | " + " | ".join(cell(_bb(ts, b)) for b in backbones) + " |"
-            )
-            rows_csv += [("grasp", cat, inst, b, _bb(ts, b)) for b in backbones]
-        md.append(
-            f"| **{cat}** | all | " + " | ".join(cell(_bb(in_cat, b)) for b in backbones) + " |"
-        )
-        rows_csv += [("grasp", cat, "all", b, _bb(in_cat, b)) for b in backbones]
-    if grasp:
-        md.append("| **all** | | " + " | ".join(cell(_bb(grasp, b)) for b in backbones) + " |")
-        rows_csv += [("grasp", "all", "all", b, _bb(grasp, b)) for b in backbones]
-    else:
-        md = ["No grasping trials (only box lifting)."]
-    md += ["", "Failure reasons (grasping and box lifting, failed trials):", ""]
-    md += ["| backbone | task | failure reason | count |", "|---|---|---|---|"]
-    any_fail = False
-    for b in backbones:
-        for task in ("grasp", "box_lifting"):
-            reasons = _reasons(_bb([t for t in trials if t["task"] == task], b))
-            for r, c in sorted(reasons.items(), key=lambda x: (-x[1], x[0])):
-                md.append(f"| {b} | {task} | {r} | {c} |")
-                any_fail = True
-    if not any_fail:
-        md.append("| - | - | no failures | 0 |")
-    md += ["", "Box lifting:", ""]
-    if boxes:
-        md += ["| backbone | successes |", "|---|---|"]
-        for b in backbones:
-            md.append(f"| {b} | {cell(_bb(boxes, b))} |")
-            rows_csv.append(("box_lifting", "box", "all", b, _bb(boxes, b)))
-    else:
-        md.append("No box-lifting trials in the logs.")
-
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(
-        ["task", "category", "instance", "backbone", "trials", "successes", "success_pct"]
-        + ["failure_reasons"]
-    )
-    for task, cat, inst, b, ts in rows_csv:
-        if not ts:
-            continue
-        k = sum(bool(t["success"]) for t in ts)
-        reasons = "; ".join(f"{r}: {c}" for r, c in sorted(_reasons(ts).items()))
-        w.writerow([task, cat, inst, b, len(ts), k, _num(100 * k / len(ts)), reasons])
-    return {"md": "\n".join(md), "csv": buf.getvalue()}
-
-
-def _bb(trials: list[dict], backbone: str) -> list[dict]:
-    return [t for t in trials if str(t["backbone"]) == backbone]
-
-
-def _reasons(trials: list[dict]) -> dict[str, int]:
-    out: dict[str, int] = defaultdict(int)
-    for t in trials:
-        if not t["success"]:
-            out[str(t["failure_reason"] or "unspecified")] += 1
-    return dict(out)
 
 
 def _fps(rec: dict) -> float:
@@ -252,8 +166,8 @@ def frame_rate_tables(timings: list[dict], groups: list[ServoGroup]) -> dict:
                     r.get("beta"),
                     r.get("weights") or "",
                     r.get("device") or "",
-                    _num(ms),
-                    _num(_fps(r)),
+                    csv_num(ms),
+                    csv_num(_fps(r)),
                     r.get("repeats"),
                 ]
             )
@@ -296,8 +210,8 @@ def frame_rate_tables(timings: list[dict], groups: list[ServoGroup]) -> dict:
                     g.servo.get("beta"),
                     "",
                     "",
-                    _num(ms),
-                    _num(1000 / ms),
+                    csv_num(ms),
+                    csv_num(1000 / ms),
                     n,
                 ]
             )
@@ -382,9 +296,15 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
             d = "-" if diff is None else f"{diff:+{fmt}}"
             pt = row.text(k) if row is not None else "-"
             cells_md.append(f"{fmt_cell(o, fmt)} / {pt} / {d}")
-            cells_csv += [_num(o[0]) if o else "", _num(o[1]) if o and o[1] is not None else ""]
-            cells_csv += [_num(p[0]) if p else "", _num(p[1]) if p and p[1] is not None else ""]
-            cells_csv += [_num(diff)]
+            cells_csv += [
+                csv_num(o[0]) if o else "",
+                csv_num(o[1]) if o and o[1] is not None else "",
+            ]
+            cells_csv += [
+                csv_num(p[0]) if p else "",
+                csv_num(p[1]) if p and p[1] is not None else "",
+            ]
+            cells_csv += [csv_num(diff)]
         paper = row.label if row is not None else why
         md.append(f"| {label} | {paper} | " + " | ".join(cells_md) + " |")
         sv = g.servo

@@ -27,6 +27,7 @@ from ... import __version__
 from ...errors import ConfigError
 from ...records import GraspTrialRecord
 from ...runs import BatchResult, ItemResult, log_file, read_records, run_batch
+from ...summary import table2
 from .objects import GENERATOR_VERSION, fingerprint
 from .scene import GraspScene
 from .trial import GraspConfig, Session, TrialSpec, run_trial, trial_plan
@@ -149,47 +150,12 @@ def run_trials(
 
 
 # Table II -----------------------------------------------------------------------------------
-def _cell(recs: list[dict]) -> str:
-    n = len(recs)
-    k = sum(bool(r["success"]) for r in recs)
-    return "-" if n == 0 else f"{k}/{n} ({100 * k / n:.0f}%)"
-
-
 def format_table(records: list[dict]) -> str:
-    """Success per category and instance in the shape of the paper's Table II, one column per
-    backbone, reference (same-instance) and unseen instances apart; then failure reasons."""
+    """grasp-sim's end-of-run print: Table II as `vitvs report` writes it (summary.table2's
+    markdown), then, where grasps were executed, the median fingertip error, tilt and wall time."""
     if not records:
         return "no trials"
-    backbones = sorted({str(r["backbone"]) for r in records})
-    rows: list[list[str]] = [["task", "category", "instance", *backbones]]
-    for task in ("grasp", "box"):
-        ts = [r for r in records if r["task"] == task]
-        if not ts:
-            continue
-        for cat in dict.fromkeys(r["category"] for r in ts):
-            cs = [r for r in ts if r["category"] == cat]
-            for inst in dict.fromkeys(r["instance"] for r in cs):
-                rs = [r for r in cs if r["instance"] == inst]
-                tag = " (reference)" if rs[0].get("same_instance") else ""
-                rows.append([task, cat, inst + tag, *(_cell(_bb(rs, b)) for b in backbones)])
-            if task == "grasp":
-                unseen = [r for r in cs if not r.get("same_instance")]
-                rows.append([task, cat, "unseen", *(_cell(_bb(unseen, b)) for b in backbones)])
-        if task == "grasp":
-            same = [r for r in ts if r.get("same_instance")]
-            unseen = [r for r in ts if not r.get("same_instance")]
-            rows.append([task, "all", "same instance", *(_cell(_bb(same, b)) for b in backbones)])
-            rows.append([task, "all", "unseen", *(_cell(_bb(unseen, b)) for b in backbones)])
-        else:
-            rows.append([task, "all", "all", *(_cell(_bb(ts, b)) for b in backbones)])
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    fails: dict[tuple, int] = {}
-    for r in records:
-        if not r["success"]:
-            key = (str(r["backbone"]), r["task"], str(r["failure_reason"]))
-            fails[key] = fails.get(key, 0) + 1
+    lines = [table2(records)["md"]]
     done = [r for r in records if (r.get("grasp") or {}).get("tcp_error_mm") is not None]
     if done:
         med = np.median
@@ -200,13 +166,4 @@ def format_table(records: list[dict]) -> str:
             f"{med([r['grasp']['tilt_deg'] for r in done]):.1f} deg; median wall time a trial "
             f"{med([r['wall_time_s'] for r in records]):.1f} s"
         )
-    if fails:
-        lines.append("")
-        lines.append(
-            "failures: " + ", ".join(f"{b} {t} {f}: {n}" for (b, t, f), n in sorted(fails.items()))
-        )
     return "\n".join(lines)
-
-
-def _bb(recs: list[dict], backbone: str) -> list[dict]:
-    return [r for r in recs if str(r["backbone"]) == backbone]
