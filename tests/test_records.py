@@ -45,16 +45,9 @@ def test_a_line_the_simulators_wrote_lacks_no_readable_field(cls, golden):
 
 
 def test_missing_names_the_lacking_readable_fields_in_line_order():
-    line = {"run": 0, "converged": True, "ape_cm": 1.0}
-    assert ServoRunRecord.missing(line) == (
-        "stop_reason",
-        "iterations",
-        "initial_error_m",
-        "initial_error_deg",
-        "end_error_mm",
-        "end_error_deg",
-        "ape_deg",
-    )
+    line = {n: 0 for n in ServoRunRecord.readable()}
+    del line["ape_deg"], line["initial_error_deg"], line["run"]
+    assert ServoRunRecord.missing(line) == ("run", "initial_error_deg", "ape_deg")
     # fields outside the readable subset are not asked for
     assert "length_ratio" not in ServoRunRecord.missing({})
     assert "task" not in GraspTrialRecord.missing({})
