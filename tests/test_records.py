@@ -36,21 +36,19 @@ def test_the_readable_subset_is_a_subset_of_the_fields_in_line_order(cls):
     [(ServoRunRecord, "servo_orb.jsonl"), (GraspTrialRecord, "grasp_dense_sift.jsonl")],
     ids=["servo", "grasp"],
 )
-def test_a_line_the_simulators_wrote_lacks_no_readable_field(cls, golden):
+def test_a_line_the_simulators_wrote_has_every_readable_field(cls, golden):
     lines = [json.loads(x) for x in (GOLDEN / golden).read_text().splitlines()]
     assert lines
     for line in lines:
-        assert cls.missing(line) == ()
-        assert cls.missing({k: v for k, v in line.items() if k != cls.OK}) == (cls.OK,)
+        assert set(cls.readable()) <= set(line)
+        assert set(line) <= set(cls.fields())
 
 
-def test_missing_names_the_lacking_readable_fields_in_line_order():
-    line = {n: 0 for n in ServoRunRecord.readable()}
-    del line["ape_deg"], line["initial_error_deg"], line["run"]
-    assert ServoRunRecord.missing(line) == ("run", "initial_error_deg", "ape_deg")
-    # fields outside the readable subset are not asked for
-    assert "length_ratio" not in ServoRunRecord.missing({})
-    assert "task" not in GraspTrialRecord.missing({})
+def test_the_readable_subset_leaves_out_what_report_reads_with_a_default():
+    # summarize: r.get("length_ratio"); row labels built from config.json; task from category
+    assert "length_ratio" not in ServoRunRecord.readable()
+    assert "label" not in ServoRunRecord.readable()
+    assert "task" not in GraspTrialRecord.readable()
 
 
 def _bad_class(**consts):

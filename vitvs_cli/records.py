@@ -58,11 +58,6 @@ class Record:
         return tuple(n for n in cls.fields() if n in cls.READABLE)
 
     @classmethod
-    def missing(cls, obj: dict) -> tuple[str, ...]:
-        """The readable fields that the JSON object `obj` lacks (empty: it reads)."""
-        return tuple(n for n in cls.readable() if n not in obj)
-
-    @classmethod
     def schema(cls) -> dict:
         """For config.json: which records the directory holds."""
         return {"kind": cls.KIND, "version": cls.SCHEMA_VERSION}
@@ -206,3 +201,4 @@ def check_schema(cls: type[Record]) -> None:
 RECORD_TYPES: tuple[type[Record], ...] = (ServoRunRecord, GraspTrialRecord)
 for _cls in RECORD_TYPES:
     check_schema(_cls)
+del _cls
