@@ -551,3 +551,24 @@ def test_a_run_line_with_only_the_readable_fields_reads(tmp_path):
     assert len(g.records) == len(ROWS)
     t = table1([g], with_paper=False)
     assert "| 4 (3 conv.) | 75.0% | 2.00 ± 0.82 |" in t["md"]
+
+
+def test_table2_splits_reference_and_unseen_instances_where_the_lines_say_so():
+    """grasp-sim marks the reference instance (same_instance); the paper's Table II is unseen."""
+
+    def g(i, inst, same, ok):
+        return {**trial(i, "mug", inst, "dense-sift", ok, None if ok else "missed"),
+                "same_instance": same}  # fmt: skip
+
+    ts = [g(0, "mug", True, True), g(1, "mug", True, True), g(2, "mug_b", False, False),
+          g(3, "mug_c", False, True)]  # fmt: skip
+    t = table2(ts)
+    md = t["md"]
+    assert "| mug | mug (reference) | 2/2 (100%) |" in md
+    assert "| mug | unseen | 1/2 (50%) |" in md
+    assert "| **all** | same instance | 2/2 (100%) |" in md
+    assert "| **all** | unseen | 1/2 (50%) |" in md
+    assert "| **all** | | 3/4 (75%) |" in md
+    rows = {(r["category"], r["instance"]): r for r in csv_rows(t["csv"])}
+    assert (rows[("mug", "unseen")]["trials"], rows[("mug", "unseen")]["successes"]) == ("2", "1")
+    assert "unseen" not in table2(TRIALS)["md"]  # lines without the flag: no split rows

@@ -99,10 +99,15 @@ def table2(trials: list[dict]) -> dict:
 
     trials: grasp-sim trial lines (GraspTrialRecord.READABLE fields at least; the task read
     with GraspTrialRecord.task_of, so older lines count too). Cells: successes/trials (%).
+    Where the lines say `same_instance`, the reference instance is tagged and each category
+    and the whole get "unseen" (and "same instance") rows.
     """
     task_of = GraspTrialRecord.task_of
     backbones = sorted({str(t["backbone"]) for t in trials})
     grasp = [t for t in trials if task_of(t) != "box"]
+    # grasp-sim says which trials servo to the reference instance itself (the rest are unseen
+    # instances, the paper's Table II); older or hand-made lines may not: then no split rows
+    split = any("same_instance" in t for t in grasp)
     boxes = [t for t in trials if task_of(t) == "box"]
 
     def cell(ts):
@@ -118,11 +123,23 @@ def table2(trials: list[dict]) -> dict:
         in_cat = [t for t in grasp if str(t["category"]) == cat]
         for inst in sorted({str(t["instance"]) for t in in_cat}):
             ts = [t for t in in_cat if str(t["instance"]) == inst]
-            md.append(row(cat, inst, *(cell(_bb(ts, b)) for b in backbones)))
+            tag = " (reference)" if ts[0].get("same_instance") else ""
+            md.append(row(cat, inst + tag, *(cell(_bb(ts, b)) for b in backbones)))
             rows_csv += [("grasp", cat, inst, b, _bb(ts, b)) for b in backbones]
+        if split:
+            unseen = [t for t in in_cat if not t.get("same_instance")]
+            md.append(row(cat, "unseen", *(cell(_bb(unseen, b)) for b in backbones)))
+            rows_csv += [("grasp", cat, "unseen", b, _bb(unseen, b)) for b in backbones]
         md.append(row(f"**{cat}**", "all", *(cell(_bb(in_cat, b)) for b in backbones)))
         rows_csv += [("grasp", cat, "all", b, _bb(in_cat, b)) for b in backbones]
     if grasp:
+        if split:
+            for name, ts in (
+                ("same instance", [t for t in grasp if t.get("same_instance")]),
+                ("unseen", [t for t in grasp if not t.get("same_instance")]),
+            ):
+                md.append(row("**all**", name, *(cell(_bb(ts, b)) for b in backbones)))
+                rows_csv += [("grasp", "all", name, b, _bb(ts, b)) for b in backbones]
         md.append("| **all** | " + row(*(cell(_bb(grasp, b)) for b in backbones)))
         rows_csv += [("grasp", "all", "all", b, _bb(grasp, b)) for b in backbones]
     else:
