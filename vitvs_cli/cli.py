@@ -84,6 +84,32 @@ RotationScore = Annotated[
     ),
 ]
 
+RotationRecheck = Annotated[
+    str,
+    typer.Option(
+        "--rotation-recheck",
+        metavar="MODE",
+        help="re-check the roll once the feature error stops falling: off, margin (only when "
+        "the initial margin rule fired) or always; a roll by the winning turn (issue 16). "
+        "An extension beyond the paper, also under --protocol authors (the authors "
+        "compensate once, before servoing)",
+    ),
+]
+RotationRecheckWindow = Annotated[
+    int,
+    typer.Option(
+        "--rotation-recheck-window",
+        metavar="N",
+        help="re-check: the feature error has stopped falling when its best value over the "
+        "last N steps is not 5% below the best before them",
+    ),
+]
+
+
+def _check_recheck(recheck: str, compensates: bool, why: str) -> None:
+    if recheck != "off" and not compensates:
+        raise VitvsUsageError(f"--rotation-recheck {recheck} needs {why}")
+
 
 def _load_pair(desired: Path | None, current: Path | None):
     """Both images, or the built-in pair when neither is given. Returns (d, c, H or None)."""
@@ -508,6 +534,8 @@ def servo_sim(
         bool, typer.Option(help="vitvs: initial rotation compensation")
     ] = S.rotation_compensation,
     rotation_score: RotationScore = V.rotation_score,
+    rotation_recheck: RotationRecheck = V.rotation_recheck,
+    rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,
     scene: Annotated[
         Path | None, typer.Option(help="scene file (default: assets/scenes/poster.toml)")
@@ -562,6 +590,8 @@ def servo_sim(
         weights=_weights_arg(weights),
         rotation_compensation=rotation_compensation,
         rotation_score=rotation_score,
+        rotation_recheck=rotation_recheck,
+        rotation_recheck_window=rotation_recheck_window,
         refine=refine,
         input_size=size,
         beta=beta,
@@ -582,6 +612,8 @@ def servo_sim(
         protocol=protocol,
         texture_filter=texture_filter,
     )
+    why = "--method vitvs with rotation compensation"
+    _check_recheck(rotation_recheck, cfg.compensates_rotation, why)
     warn_unused_options(backbone if method == "vitvs" else method, weights=weights)
     records, skipped, notes = run_benchmark(
         out,
@@ -643,6 +675,8 @@ def grasp_sim(
         bool, typer.Option(help="initial rotation compensation")
     ] = G.rotation_compensation,
     rotation_score: RotationScore = V.rotation_score,
+    rotation_recheck: RotationRecheck = V.rotation_recheck,
+    rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,
     trials: Annotated[
         int | None, typer.Option(help="trials per instance (default: the scene's)")
@@ -702,10 +736,13 @@ def grasp_sim(
         mask=mask,
         rotation_compensation=rotation_compensation,
         rotation_score=rotation_score,
+        rotation_recheck=rotation_recheck,
+        rotation_recheck_window=rotation_recheck_window,
         refine=refine,
         renderer=renderer,
         seed=seed,
     )
+    _check_recheck(rotation_recheck, rotation_compensation, "rotation compensation")
     warn_unused_options(backbone, weights=weights)
     out = Path("runs") / sc.kind if out is None else out
     records, skipped, notes = run_trials(

@@ -148,6 +148,16 @@ class ViTVSConfig(StrictConfig):
     rotation_margin: float | None = None
     rotation_pairs: int = 48
     rotation_keep_size: bool | None = None
+    # The simulators' re-check of the roll once the feature error stops falling (issue 16;
+    # rotation.RecheckConfig): "off", "margin" (only when the initial margin rule fired) or
+    # "always"; the plateau window (steps) and relative drop, the floor (relative to the first
+    # feature error) below which a run counts as converging, and re-checks per run. Off by
+    # default; an extension beyond the paper (the authors compensate once, before servoing).
+    rotation_recheck: str = "off"
+    rotation_recheck_window: int = 30
+    rotation_recheck_drop: float = 0.05
+    rotation_recheck_floor: float = 0.25
+    rotation_recheck_max: int = 1
     # Coarse-to-fine refinement (vitvs_cli/refine.py, issue 11): the mode, and any other
     # RefineConfig option by name (e.g. {"engage_below": 2.0, "local_method": "lk"}).
     refine: str = "none"
@@ -187,6 +197,7 @@ class ViTVSConfig(StrictConfig):
                 f"rotation_keep_size must be true or false, got {self.rotation_keep_size!r}"
             )
         self.rotation  # noqa: B018 - validates score and margin
+        self.recheck  # noqa: B018 - validates the re-check options
         if not isinstance(self.refine_options, dict):
             raise ConfigError(
                 f"refine_options must be a mapping of refine options, got "
@@ -213,6 +224,19 @@ class ViTVSConfig(StrictConfig):
             margin=self.rotation_margin,
             keep_size=self.rotation_keep_size,
             seed=self.seed,
+        )
+
+    @property
+    def recheck(self):
+        """The simulators' re-check options (a rotation.RecheckConfig)."""
+        from .rotation import RecheckConfig
+
+        return RecheckConfig(
+            mode=self.rotation_recheck,
+            window=self.rotation_recheck_window,
+            min_drop=self.rotation_recheck_drop,
+            floor=self.rotation_recheck_floor,
+            max_rechecks=self.rotation_recheck_max,
         )
 
     @property
@@ -459,10 +483,28 @@ class ServoConfig(StrictConfig):
             s += f" [{c.backbone}]" + ("" if self.rotation_compensation else " no-rot-comp")
             if self.rotation_compensation and c.rotation_score != ViTVSConfig.rotation_score:
                 s += f" rotation {c.rotation_score}"
+            if self.rotation_compensation and c.rotation_recheck != ViTVSConfig.rotation_recheck:
+                s += f" recheck {c.rotation_recheck}{_recheck_suffix(c)}"
             if c.refine != ViTVSConfig.refine:
                 s += f" refine {c.refine}"
         s += f" perturbed ({self.perturb})" if self.perturb else " unperturbed"
         return s + f" [{self.protocol}, {self.texture_filter}]"
+
+
+def _recheck_suffix(c: ViTVSConfig) -> str:
+    """The re-check options that differ from their defaults, for a row label."""
+    names = {
+        "rotation_recheck_window": "window",
+        "rotation_recheck_drop": "drop",
+        "rotation_recheck_floor": "floor",
+        "rotation_recheck_max": "max",
+    }
+    out = [
+        f"{k} {getattr(c, n):g}"
+        for n, k in names.items()
+        if getattr(c, n) != getattr(ViTVSConfig, n)
+    ]
+    return f" ({', '.join(out)})" if out else ""
 
 
 # grasp-sim ----------------------------------------------------------------------------------

@@ -617,3 +617,130 @@ def _legacy_dense(
 
 def _with_size(d: Descriptors, size: tuple[int, int]) -> Descriptors:
     return Descriptors(d.desc, (int(size[0]), int(size[1])), d.input_size, d.patch_size, d.stride)
+
+
+# re-check in the simulators ---------------------------------------------------------------
+#: When a simulator re-checks the roll (RecheckConfig.mode): never; only when the initial
+#: decision's margin rule fired (RotationResult.recheck, or no decision); in every run.
+RECHECK_MODES = ("off", "margin", "always")
+
+
+@dataclass(frozen=True)
+class RecheckConfig:
+    """The simulators' re-check of the roll once the feature error stops falling (issue 16).
+
+    mode: one of RECHECK_MODES. window, min_drop: the plateau rule (error_plateaued): the best
+    feature error of the last `window` steps is not `min_drop` (relative) below the best
+    before them. floor: the re-check waits while that best error is at most `floor` times the
+    first feature error since the start (or the last re-check): a run whose error fell that far is
+    taken as converging, not stuck (0: no such gate). max_rechecks: re-checks per run, rolled
+    or not. Each re-check scores the candidate rolls from the current view with the run's
+    RotationConfig (compensate_rotation, margin rule included); a candidate other than 0 that
+    wins (relative margin above the score's margin threshold) rolls the camera by its angle
+    plus, where the score fitted one (`geometric`), the residual rotation of its fit.
+    """
+
+    mode: str = "off"
+    window: int = 30
+    min_drop: float = 0.05
+    floor: float = 0.25
+    max_rechecks: int = 1
+
+    def __post_init__(self) -> None:
+        if self.mode not in RECHECK_MODES:
+            raise ConfigError(
+                f"rotation re-check must be one of {', '.join(RECHECK_MODES)}, got {self.mode!r}"
+            )
+        for name in ("window", "max_rechecks"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"rotation re-check {name} must be an integer >= 1, got {v!r}")
+        for name in ("min_drop", "floor"):
+            v = getattr(self, name)
+            ok = isinstance(v, int | float | np.floating) and not isinstance(v, bool)
+            if not (ok and 0.0 <= float(v) < 1.0):
+                raise ConfigError(f"rotation re-check {name} must be in [0, 1), got {v!r}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.mode != "off"
+
+
+def error_plateaued(errors: Sequence[float], window: int, min_drop: float) -> bool:
+    """Whether a feature error (one value per step, NaN where a step had no result) has
+    stopped falling: the best finite value of the last `window` steps is not below
+    (1 - min_drop) times the best finite value before them. False until there are `window`
+    steps and at least one finite value before them, or when the last `window` have none."""
+    e = np.asarray(errors, float)
+    if window < 1 or len(e) <= window:
+        return False
+    last, before = e[-window:], e[:-window]
+    if not np.isfinite(last).any() or not np.isfinite(before).any():
+        return False
+    return bool(np.nanmin(last) >= (1.0 - min_drop) * np.nanmin(before))
+
+
+def _first_finite(e: np.ndarray) -> float:
+    ok = np.flatnonzero(np.isfinite(e))
+    return float(e[ok[0]]) if ok.size else float("nan")
+
+
+class Recheck:
+    """One run's re-check state: when it is due (`due`), what a new decision does (`decide`),
+    and what happened (`events`, for the run's record). `start` is the step count at the
+    last re-check (0 before any): the plateau rule and the floor look at the steps after it."""
+
+    def __init__(self, config: RecheckConfig, rotation: RotationConfig, initial: RotationResult):
+        self.config, self.rotation = config, rotation
+        self.armed = config.enabled and (
+            config.mode == "always" or initial.recheck or not initial.decided
+        )
+        self.start = 0
+        self.events: list[dict] = []
+
+    def due(self, errors: Sequence[float]) -> bool:
+        """True when the run should score its rolls again after these errors (all of the
+        run's steps so far): armed, re-checks left, and the errors since `start` plateaued
+        above the floor."""
+        c = self.config
+        if not self.armed or len(self.events) >= c.max_rechecks:
+            return False
+        e = np.asarray(errors, float)[self.start :]
+        if not error_plateaued(e, c.window, c.min_drop):
+            return False
+        first = _first_finite(e)
+        return bool(np.nanmin(e[-c.window :]) > c.floor * first)
+
+    def decide(self, result: RotationResult, errors: Sequence[float], **extra) -> float:
+        """The roll (degrees, about the optical axis; 0.0: none) for a new decision from the
+        current view, recorded in `events` with `extra` (e.g. the ideal angle). Every
+        re-check, rolled or not, moves `start` to the next step (a fresh window)."""
+        e = np.asarray(errors, float)
+        best = result.candidates.get(result.angle_deg)
+        rolled = bool(
+            result.decided
+            and result.angle_deg != 0.0
+            and _finite(result.margin) is not None
+            and result.margin > self.rotation.margin_threshold
+        )
+        residual = best.fit_angle_deg if best is not None else None
+        angle = result.angle_deg + (residual or 0.0) if rolled else 0.0
+        tail = e[self.start :][-self.config.window :]
+        self.events.append(
+            {
+                "iteration": len(e),
+                "feature_error": _finite(e[-1]) if len(e) else None,
+                "window_best_error": _finite(np.nanmin(tail)) if np.isfinite(tail).any() else None,
+                "rolled": rolled,
+                "roll_deg": angle,
+                "residual_deg": _finite(residual) if rolled else None,
+                **extra,
+                **result.to_dict(),
+            }
+        )
+        self.start = len(e)
+        return float(angle)
+
+    def record(self) -> dict:
+        """The `rechecks` entry of the rotation record: the mode and every re-check."""
+        return {"mode": self.config.mode, "armed": self.armed, "events": list(self.events)}

@@ -16,6 +16,12 @@ What the protocol changes besides the stop rules (ServoConfig.protocol):
               --perturb draws a per-run seed (sim/perturb.perturb), initial errors of the
               sampled pose
 
+Re-check (--rotation-recheck, off by default; under "authors" an extension beyond the paper):
+once the feature error stops falling (rotation.Recheck: the plateau rule and its floor), the
+candidate rolls are scored again from the current pose, the protocol's way, and a winning turn
+other than 0 rolls the camera about its optical axis; the pose after that iteration is the
+rolled one, and rotation["rechecks"] records what happened.
+
 Run directory (see vitvs_cli/runs.py): config.json ("scene", "servo", "protocol" (the stop
 rules), "perturbation", "poses", "controller", ...), runs.jsonl (records.ServoRunRecord),
 traj/run_<id>.npz (poses (N+1, 4, 4), twists (N, 6), feature error (N,), pairs (N,),
@@ -56,6 +62,7 @@ __all__ = [
     "roll",
     "run_benchmark",
     "run_one",
+    "run_seed",
     "start_poses",
     "stop_rules",
 ]
@@ -63,6 +70,9 @@ __all__ = [
 #: K while scoring the candidate rolls (the authors raise num_pairs to 48 for the four trial
 #: poses, vitvs_v2.py find_and_set_best_pose, then set it back to 24).
 ROLL_SCORING_PAIRS = 48
+
+#: The per-run seed (runs.item_seed), under the name commands/bench_rotation.py imports.
+run_seed = item_seed
 
 
 def stop_rules(cfg: ServoConfig, method: str | None = None) -> StopRules:
@@ -203,6 +213,13 @@ class RolledViews:
         return out
 
 
+def true_roll_deg(T_world_cam: np.ndarray, T_world_goal: np.ndarray) -> float:
+    """The roll about the camera's +z (T_world_cam @ roll(a)) that leaves the smallest rotation
+    to the goal: the twist about z of R = R_world_cam^T R_world_goal."""
+    R = T_world_cam[:3, :3].T @ T_world_goal[:3, :3]
+    return float(np.degrees(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])))
+
+
 def compensate_by_roll(world: World, renderer: PosterRenderer, T: np.ndarray, seed: int):
     """Rotation compensation as the authors run it (vitvs_v2.py find_and_set_best_pose): roll
     the camera T by each candidate angle about its optical axis, render that view, and score
@@ -250,16 +267,23 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     stage_sums: dict[str, float] = {}
     rotation = None
     rotation_s = 0.0
+    recheck = None
+
+    def decide_rotation(T):  # per candidate: score, all pairs, margin (RotationResult.to_dict)
+        if authors:
+            return compensate_by_roll(world, renderer, T, item_seed(cfg.seed, run_id))
+        return ctrl.compensate_rotation(renderer.render(T).rgb)
+
     if cfg.compensates_rotation:
         t0 = time.perf_counter()
-        if authors:  # per candidate: score, all pairs, margin (RotationResult.to_dict)
-            res = compensate_by_roll(world, renderer, T, item_seed(cfg.seed, run_id))
-            rotation = rotation_record(res, how="camera roll")
-        else:
-            res = ctrl.compensate_rotation(renderer.render(T).rgb)
-            rotation = rotation_record(res, how="image rotation")
+        res = decide_rotation(T)
+        rotation = rotation_record(res, how="camera roll" if authors else "image rotation")
         T = T @ roll(res.angle_deg)
         rotation_s = time.perf_counter() - t0
+        if cfg.controller.recheck.enabled:
+            from ..rotation import Recheck
+
+            recheck = Recheck(cfg.controller.recheck, cfg.controller.rotation, res)
     # authors: the initial errors of the stop rules are those of the (rolled) start, as the
     # authors take them after find_and_set_best_pose; strict: those of the sampled pose
     monitor = StopMonitor(sr, *pose_error(T if authors else T_start, T_goal))
@@ -295,6 +319,16 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         npairs.append(len(step.correspondences))
         if decision.stop:
             break
+        if recheck is not None and recheck.due(errs):
+            t0 = time.perf_counter()
+            res = decide_rotation(T)
+            a = recheck.decide(res, errs, ideal_deg=true_roll_deg(T, T_goal))
+            if a != 0.0:
+                T = T @ roll(a)
+                poses[-1] = T  # the pose after this iteration: rolled
+            recheck.events[-1]["seconds"] = time.perf_counter() - t0
+    if recheck is not None:
+        rotation["rechecks"] = recheck.record()
     # the rules stop at max_iterations (StopRules: max_iterations >= min_iterations)
     reason, converged = decision.reason, decision.converged
     poses = np.stack(poses)

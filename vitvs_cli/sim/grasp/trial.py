@@ -17,7 +17,10 @@ Grasping (task "grasp"), per trial:
  4. Rotation compensation (roll the camera by the chosen angle), then servo: each step renders,
     calls ViTVS.step and holds the twist for control.period_s of simulated time, until it
     settles, is lost (fewer than 3 pairs for lost_window steps), diverges (outcome.diverging
-    over lost_window steps) or hits max_iterations.
+    over lost_window steps) or hits max_iterations. With --rotation-recheck (off by default),
+    once the feature error stops falling (rotation.Recheck) the rolls are scored again from
+    the current view and a winning turn other than 0 rolls the wrist (recheck_roll);
+    rotation["rechecks"] records it, and divergence is judged from the roll on.
  5. Unless lost or diverged: the grasp relative to the converged camera,
     T_world_cmd = T_world_cam @ T_cam_grasp, or its half turn (world.reachable_grasp: the
     reachable one inside the joint limits; neither: arm fault). Approach from approach_m back
@@ -269,6 +272,24 @@ def roll_camera(world: World, angle_deg: float) -> tuple[float, bool]:
     return float(a), ok
 
 
+def recheck_roll(world: World, ctrl, recheck, errs, mask_of, T_ideal, since_roll: int) -> int:
+    """The re-check (rotation.Recheck) from the current view: score the candidate rolls as
+    the initial compensation does, record it (the ideal roll too), and roll the wrist when
+    another turn wins. Returns the step count the divergence test starts from."""
+    t0 = time.perf_counter()
+    frame = world.render()
+    res = ctrl.compensate_rotation(frame.rgb, mask_of(frame))
+    ideal = ideal_roll_deg(frame.T_world_cam, T_ideal)
+    a = recheck.decide(res, errs, ideal_deg=ideal)
+    ev = recheck.events[-1]
+    ev["error_deg"] = abs(_wrap_deg(a - ideal))  # of the roll made (0: none)
+    if a != 0.0:
+        ev["executed_deg"], ev["reached"] = roll_camera(world, a)
+        since_roll = len(errs)
+    ev["seconds"] = time.perf_counter() - t0
+    return since_roll
+
+
 def equivalent_grasps(
     T_world_obj: np.ndarray,  # noqa: N803
     T_obj_grasp: np.ndarray,  # noqa: N803
@@ -337,6 +358,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
 
     # rotation compensation ----------------------------------------------------------------
     rotation = None
+    recheck = None
     poses = [T_start]
     if cfg.rotation_compensation:
         t0 = time.perf_counter()
@@ -349,12 +371,17 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         if res.angle_deg != 0.0:
             rotation["executed_deg"], rotation["reached"] = roll_camera(world, res.angle_deg)
         poses.append(robot.camera_pose())
+        if cfg.controller.recheck.enabled:
+            from ...rotation import Recheck
+
+            recheck = Recheck(cfg.controller.recheck, cfg.controller.rotation, res)
 
     # servo --------------------------------------------------------------------------------
     ctl = sc.control
     period = ctl.period_s
     twists, errs, npairs, joints = [], [], [], [robot.q()]
     reason = "max_iterations"
+    since_roll = 0  # the step count at the last re-check roll
     stop = StopRule(ctl.settle_velocity, ctl.settle_window, ctl.lost_window)
     for it in range(ctl.max_iterations):
         t0 = time.perf_counter()
@@ -383,13 +410,19 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         twists.append(step.twist)
         errs.append(step.error_norm if step.ok else float("nan"))
         npairs.append(len(step.correspondences))
-        if diverging(errs, ctl.lost_window, DIVERGE_FACTOR):
+        # after a re-check's roll the error is that of the new pairs: judged from there on
+        if diverging(errs[since_roll:], ctl.lost_window, DIVERGE_FACTOR):
             reason = "diverged"
             break
         why = stop.update(step.ok, step.twist)
         if why is not None:
             reason = why
             break
+        if recheck is not None and recheck.due(errs):
+            since_roll = recheck_roll(world, ctrl, recheck, errs, mask_of, T_ideal, since_roll)
+            poses[-1], joints[-1] = robot.camera_pose(), robot.q()  # after the roll, if any
+    if recheck is not None:
+        rotation["rechecks"] = recheck.record()
     iters = len(twists)
     T_conv = robot.camera_pose()
     t_end, r_end = pose_error(T_conv, T_ideal)
