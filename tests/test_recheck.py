@@ -225,3 +225,55 @@ def test_servo_sim_recheck_rolls_back_a_wrong_quarter_turn():
     assert abs(true_roll_deg(poses[it], world.T_goal)) > 60.0
     assert r["end_error_deg"] < 0.2 * r["initial_error_deg"], r  # and the servo goes on
     json.dumps(r["rotation"], allow_nan=False)  # a JSON-safe record
+
+
+# grasp-sim --------------------------------------------------------------------------------
+def test_grasp_sim_recheck_rolls_the_wrist_by_the_winning_turn():
+    pytest.importorskip("pybullet")
+    import torch
+
+    from vitvs_cli.config import GraspConfig
+    from vitvs_cli.sim.grasp.scene import default_scene
+    from vitvs_cli.sim.grasp.trial import Session, run_trial, trial_plan
+
+    # car_blue, trial 0: the instance lies about 165 deg turned; force the initial decision
+    # to "no roll", and the re-check must roll the wrist by a half turn once the error is flat
+    sc = default_scene("grasp").with_trials(1).select(None, ["car_blue"])
+    sc = sc.with_overrides("control", max_iterations=25)
+    cfg = GraspConfig.for_scene(
+        sc,
+        backbone="dense-sift",
+        renderer="tiny",
+        rotation_recheck="always",
+        rotation_recheck_window=8,
+    )
+    threads = torch.get_num_threads()
+    session = Session(sc, cfg)
+    try:
+        spec = trial_plan(sc)[0]
+        ctrl = session.desired[spec.category].controller
+        decide = ctrl.compensate_rotation
+        calls = []
+
+        def forced(rgb, mask=None):
+            res = decide(rgb, mask)
+            calls.append(res.angle_deg)
+            return replace(res, angle_deg=0.0) if len(calls) == 1 else res
+
+        ctrl.compensate_rotation = forced
+        out = run_trial(session, spec)
+    finally:
+        session.close()
+        torch.set_num_threads(threads)
+    rot = out.record.rotation
+    assert rot["angle_deg"] == 0.0 and abs(rot["ideal_deg"]) > 135.0, rot
+    (ev,) = rot["rechecks"]["events"]
+    assert ev["rolled"] and abs(ev["roll_deg"]) == 180.0 and ev["reached"], ev
+    assert ev["error_deg"] < 45.0 and ev["iteration"] > 8
+    # the camera pose after that step is the rolled one: within 45 deg of the ideal roll
+    from vitvs_cli.sim.grasp.trial import ideal_roll_deg
+
+    poses, T_ideal = out.arrays["camera_poses"], out.arrays["T_world_ideal"]
+    i = ev["iteration"] + 1  # start, rolled start (not rolled here), then one per step
+    assert abs(ideal_roll_deg(poses[i - 1], T_ideal)) > 135.0
+    assert abs(ideal_roll_deg(poses[i], T_ideal)) < 45.0
