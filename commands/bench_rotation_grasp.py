@@ -9,7 +9,9 @@ For each trial of the scene (the trial draws of grasp-sim: sim/grasp/trial.run_t
 world.draw_setup and world.reset_for_trial for the repeat index and seed, so trial k of every
 instance starts where grasp-sim's trial k starts), render the start view with its --mask and
 decide the initial rotation with each score, from the same matches (each candidate angle is
-matched once per quarter-turn mode). No servoing.
+matched once per quarter-turn mode). No servoing. --geometric-min-inliers 6 adds a column
+"geometric:6" (RotationConfig.min_inliers 6 instead of 12: the start views of grasp-sim show
+a small object, with few patches).
 
 True roll: the trial's `ideal_deg` (trial.ideal_roll_deg: the roll about the optical axis that
 best aligns the start camera with the ideal camera, the desired camera carried over to the
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from vitvs_cli.config import GraspConfig
@@ -113,8 +116,11 @@ def bench_task(task: str, args) -> list[dict]:
                 "grasp_symmetry": cat.grasp_symmetry,
                 "scores": {},
             }
-            for score in args.scores:
-                rc = cfg.controller.replace(rotation_score=score).rotation
+            for score in args.variants:
+                name, _, n = score.partition(":")
+                rc = cfg.controller.replace(rotation_score=name).rotation
+                if n:  # geometric:N -- min_inliers N instead of the default
+                    rc = replace(rc, min_inliers=int(n))
                 res = compensate_rotation(m, frame.rgb, config=rc, current_mask=mask)
                 row["scores"][score] = {
                     "angle_deg": res.angle_deg,
@@ -169,6 +175,11 @@ def main(argv=None) -> None:
     p.add_argument("--trials", type=int, default=None, help="trials per instance (scene's)")
     p.add_argument("--instances", default=None, help="comma-separated instances (all)")
     p.add_argument("--scores", default=",".join(SCORES))
+    p.add_argument(
+        "--geometric-min-inliers",
+        default="",
+        help="comma-separated min_inliers values: an extra geometric:N column each",
+    )
     p.add_argument("--backbone", default="dense-sift")
     p.add_argument("--mask", default="depth")
     p.add_argument("--renderer", default="tiny", help="tiny (deterministic), egl or auto")
@@ -179,11 +190,13 @@ def main(argv=None) -> None:
     bad = [s for s in args.scores if s not in SCORES]
     if bad:
         p.error(f"unknown score(s) {', '.join(bad)}; expected {', '.join(SCORES)}")
+    extra = [f"geometric:{int(n)}" for n in args.geometric_min_inliers.split(",") if n]
+    args.variants = [*args.scores, *extra]
     rows = []
     t0 = time.perf_counter()
     for task in [t for t in args.tasks.split(",") if t]:
         rows += bench_task(task, args)
-    summary = summarize(rows, args.scores)
+    summary = summarize(rows, args.variants)
     result = {
         "backbone": args.backbone,
         "mask": args.mask,
@@ -196,7 +209,7 @@ def main(argv=None) -> None:
         "rows": rows,
     }
     args.out.write_text(json.dumps(result, indent=1))
-    print(f"\n{'group':10s} " + " ".join(f"{s:>22s}" for s in args.scores))
+    print(f"\n{'group':10s} " + " ".join(f"{s:>22s}" for s in args.variants))
     for key, per in summary.items():
         cells = [
             f"{v['wrong']:2d}/{v['n']:<3d} (grasp {v['wrong_for_grasp']:2d}, und {v['undecided']})"
