@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from ..geometry import pose_error
+from ..geometry import pose_error, rotation_angle
 from ..summary import format_table, summarize  # noqa: F401 - re-exported for the simulators
 
 
@@ -29,9 +29,7 @@ def path_length(poses: np.ndarray) -> float:
 
 def _rot_angles(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Angles (rad) of Ra_i^T Rb_i for stacks (N, 3, 3)."""
-    rel = np.einsum("nji,njk->nik", Ra, Rb)
-    c = (np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
+    return rotation_angle(np.einsum("nji,njk->nik", Ra, Rb))
 
 
 def ape_pbvs(poses: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
