@@ -10,6 +10,7 @@ from vitvs_cli.sim.perturb import (
     authors_textures,
     erase_params,
     grey_mean,
+    out_of_range_fraction,
     perturb,
     perturb_detailed,
     perturb_float,
@@ -316,6 +317,28 @@ def test_authors_textures_by_index_in_any_order():
     for k in (6, 2, 0, 6, 3, 5, 1, 4):
         np.testing.assert_array_equal(stream.get(k), seq[k])
     assert len({a.tobytes() for a in seq}) == 7
+
+
+def test_out_of_range_fraction_counts_texels_with_any_channel_outside_the_8_bit_range():
+    x = np.full((2, 5, 3), 0.5, np.float32)
+    x[0, 0, 0] = -0.001  # x 255 = -0.255: truncates to -0 -> in range
+    x[0, 1, 1] = -0.01  # -2.55 -> -2: wraps
+    x[0, 2, 2] = 1.0  # 255: in range
+    x[1, 0, :] = 1.01  # 257.55 in all three channels: one texel
+    assert out_of_range_fraction(x) == 2 / 10
+    assert out_of_range_fraction(np.moveaxis(x, -1, 0)) == 2 / 10  # channels first
+
+
+def test_authors_get_detailed_gives_the_texture_and_the_share_the_cast_changes():
+    tex = poster(0, size=(48, 64))
+    for mode in ("authors", "clipped"):
+        stream = AuthorsTextures(tex, mode=mode)
+        for k in (3, 0):
+            img, frac = stream.get_detailed(k)
+            np.testing.assert_array_equal(img, stream.get(k))
+            y = np.trunc(stream.float_image(k).permute(1, 2, 0).numpy() * np.float32(255))
+            changed = np.any(np.clip(y, 0, 255) != y, axis=-1)
+            assert frac == changed.mean() and 0 < frac < 1
 
 
 def test_authors_textures_against_torchvision_if_it_imports():

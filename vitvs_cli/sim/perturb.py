@@ -151,6 +151,17 @@ def to_uint8(x: np.ndarray, mode: str = "authors") -> np.ndarray:
     return np.mod(np.trunc(y), 256.0).astype(np.uint8)
 
 
+def out_of_range_fraction(x) -> float:
+    """Share of texels (H, W) with at least one channel whose x 255 value falls outside the
+    8-bit range [0, 255] before the cast: the ones the authors' cast wraps around (and
+    "clipped" clips). x: (H, W, 3) float array, or the (3, H, W) torch tensor of the authors'
+    stream (channels first)."""
+    y = np.asarray(x, dtype=np.float32)
+    axis = 0 if y.ndim == 3 and y.shape[0] == 3 and y.shape[2] != 3 else -1
+    t = np.trunc(y * np.float32(255.0))
+    return float(np.mean(np.any((t < 0.0) | (t > 255.0), axis=axis)))
+
+
 def perturb_float(
     texture: np.ndarray, seed: int, config: PerturbConfig | None = None
 ) -> tuple[np.ndarray, PerturbParams]:
@@ -379,6 +390,12 @@ class AuthorsTextures:
     def get(self, pose_index: int) -> np.ndarray:
         """The (H, W, 3) uint8 RGB texture for initial pose `pose_index` (0-based)."""
         return _authors_to_uint8(self.float_image(pose_index), self.mode)
+
+    def get_detailed(self, pose_index: int) -> tuple[np.ndarray, float]:
+        """(get(pose_index), out_of_range_fraction of its float image): the texture and the
+        share of its texels that the 8-bit cast wraps (or clips)."""
+        img = self.float_image(pose_index)
+        return _authors_to_uint8(img, self.mode), out_of_range_fraction(img.numpy())
 
 
 def authors_textures(texture_rgb: np.ndarray, n: int, mode: str = "authors"):
