@@ -467,3 +467,31 @@ def test_report_keeps_two_protocols_apart(tmp_path, capsys):
     assert sorted(g.servo["protocol"] for g in groups) == ["authors", "strict"]
     assert all(len(g.records) == 1 for g in groups)
     assert len({g.label for g in groups}) == 2
+
+
+def test_perturbed_run_records_name_their_texture_and_its_wrapped_share(tmp_path, capsys):
+    """Each perturbed record says which texture it saw (the authors' 1-based number, or the
+    strict protocol's seed) and the share of texels the 8-bit cast wrapped; unperturbed: none."""
+    from vitvs_cli.sim.perturb import AuthorsTextures, out_of_range_fraction, perturb_float
+
+    def records(*extra):
+        out = tmp_path / "_".join(extra)
+        assert run(["servo-sim", "--method", "pbvs", "--poses", "2", "-o", str(out), *extra],
+                   capsys)[0] == 0  # fmt: skip
+        return [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+
+    texture = World(load_scene(), ServoConfig(method="pbvs")).texture
+    stream = AuthorsTextures(texture, mode="authors")
+    recs = sorted(records("--perturb", "authors"), key=lambda r: r["run"])
+    assert [r["perturb_texture"] for r in recs] == [1, 2] and recs[0]["perturb_seed"] is None
+    assert [r["perturb_wrapped_fraction"] for r in recs] == [
+        stream.get_detailed(k)[1] for k in (0, 1)
+    ]
+    assert 0 < recs[0]["perturb_wrapped_fraction"] < 1
+    strict = records("--perturb", "clipped", "--protocol", "strict")
+    for r in strict:
+        img, _ = perturb_float(texture, r["perturb_seed"])
+        assert "perturb_texture" not in r
+        assert r["perturb_wrapped_fraction"] == out_of_range_fraction(img)
+    plain = records("--protocol", "strict")
+    assert all("perturb_wrapped_fraction" not in r for r in plain)

@@ -75,7 +75,11 @@ def rotation_record(result, **extra) -> dict:
 class ServoRunRecord(Record):
     """One servo-sim run (see vitvs_cli/sim/metrics.py for the metrics).
 
-    rotation: rotation_record() of rotation compensation, or None without it.
+    rotation: rotation_record() of rotation compensation, or None without it; with
+    --rotation-recheck its "rechecks" hold {mode, armed, events} (iteration, scores, roll).
+    perturb_seed / perturb_texture: the per-run seed (--protocol strict) or the authors' 1-based
+    texture number (--protocol authors) of a perturbed run; perturb_wrapped_fraction: the share
+    of the texture's texels that the 8-bit cast wrapped (or clipped). None when unperturbed.
     time_per_iteration_ms: stage -> mean milliseconds per iteration (render, control_total,
     physics, recording, and the controller's stages: TIMING_KEYS and their breakdown).
     """
@@ -84,7 +88,7 @@ class ServoRunRecord(Record):
     SCHEMA_VERSION = 1
     ID = "run"
     OK = "converged"
-    OPTIONAL = ("recording_note",)
+    OPTIONAL = ("recording_note", "perturb_texture", "perturb_wrapped_fraction")
     READABLE = (
         "run",
         "stop_reason",
@@ -117,6 +121,8 @@ class ServoRunRecord(Record):
     time_per_iteration_ms: dict
     rotation_compensation_ms: float
     recording_note: str | None = None
+    perturb_texture: int | None = None
+    perturb_wrapped_fraction: float | None = None
 
 
 @dataclass
@@ -124,7 +130,8 @@ class GraspTrialRecord(Record):
     """One grasp-sim trial (see vitvs_cli/sim/grasp/trial.py for the procedure).
 
     rotation: {angle_deg, ideal_deg, error_deg, scores, seconds, [executed_deg, reached]} or
-    None. object_start (task grasp) or base_offset (task box): the trial's random draw.
+    None (with --rotation-recheck, "rechecks" too). object_start (task grasp) or base_offset
+    (task box): the trial's random draw.
     task: one of TASKS; task_of() reads it from older lines too.
     """
 

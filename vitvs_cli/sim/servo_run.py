@@ -62,7 +62,6 @@ __all__ = [
     "roll",
     "run_benchmark",
     "run_one",
-    "run_seed",
     "start_poses",
     "stop_rules",
 ]
@@ -70,10 +69,6 @@ __all__ = [
 #: K while scoring the candidate rolls (the authors raise num_pairs to 48 for the four trial
 #: poses, vitvs_v2.py find_and_set_best_pose, then set it back to 24).
 ROLL_SCORING_PAIRS = 48
-
-#: The per-run seed (runs.item_seed), under the name commands/bench_rotation.py imports.
-run_seed = item_seed
-
 
 def stop_rules(cfg: ServoConfig, method: str | None = None) -> StopRules:
     """The stop rules of cfg's protocol for its method (or `method`: "pbvs" for the reference)."""
@@ -252,14 +247,18 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     sr = world.rules
     authors = sr.protocol == "authors"
     renderer = world.renderer
-    perturb_seed = None
+    perturb_seed = perturb_texture = wrapped = None
     if cfg.perturb and authors:
-        renderer = renderer.with_texture(world.authors_textures().get(run_id))
+        texture, wrapped = world.authors_textures().get_detailed(run_id)
+        perturb_texture = run_id + 1  # the authors' 1-based texture number
+        renderer = renderer.with_texture(texture)
     elif cfg.perturb:
-        from .perturb import perturb
+        from .perturb import out_of_range_fraction, perturb_float, to_uint8
 
         perturb_seed = item_seed(cfg.seed + 1_000_003, run_id)
-        renderer = renderer.with_texture(perturb(world.texture, perturb_seed, mode=cfg.perturb))
+        img, _ = perturb_float(world.texture, perturb_seed)
+        wrapped = out_of_range_fraction(img)
+        renderer = renderer.with_texture(to_uint8(img, cfg.perturb))
     ctrl = world.controller(run_id)
     T_goal = world.T_goal
     T = T_start.copy()
@@ -347,6 +346,8 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         **m,
         rotation=rotation,
         perturb_seed=perturb_seed,
+        perturb_texture=perturb_texture,
+        perturb_wrapped_fraction=wrapped,
         time_per_iteration_ms={
             k: 1000.0 * v / max(iters, 1) for k, v in {**timing, **stage_sums}.items()
         },
