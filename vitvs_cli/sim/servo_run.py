@@ -70,6 +70,7 @@ __all__ = [
 #: poses, vitvs_v2.py find_and_set_best_pose, then set it back to 24).
 ROLL_SCORING_PAIRS = 48
 
+
 def stop_rules(cfg: ServoConfig, method: str | None = None) -> StopRules:
     """The stop rules of cfg's protocol for its method (or `method`: "pbvs" for the reference)."""
     return cfg.stop_rules if method is None else cfg.replace(method=method).stop_rules
