@@ -2,7 +2,7 @@
 
     .venv/bin/python commands/bench_grasp.py [--backbone dense-sift] [--trials N]
         [--box-trials N] [--workers 2] [--out runs/bench_grasp] [--renderer auto]
-        [--masks depth,segmentation,none] [--instances mug,car_red,shoe_red]
+        [--masks depth,segmentation,none] [--instances mug,car_red,shoe_red] [--refine MODE]
 
 Runs `vitvs grasp-sim` (one process per mask and task) for the grasping scene (every category;
 reference = same-instance trials, and the unseen instances) and the box-lifting scene into
@@ -51,6 +51,7 @@ def main() -> None:
     ap.add_argument("--instances", default=None, help="grasp instances (default: all)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_grasp"))
     ap.add_argument("--tasks", default="grasp,box")
+    ap.add_argument("--refine", default="none", help="grasp-sim --refine MODE")
     a = ap.parse_args()
     summary = []
     for mask in a.masks.split(","):
@@ -77,7 +78,7 @@ def run_mask(a, mask: str) -> tuple[str, list[dict], list[tuple[str, float]]]:
             str(a.out / mask / task),
         ]
         cmd += ["--backbone", a.backbone, "--mask", mask, "--renderer", a.renderer]
-        cmd += ["--workers", str(a.workers)]
+        cmd += ["--workers", str(a.workers), "--refine", a.refine]
         n = a.trials if task == "grasp" else a.box_trials
         if n is not None:
             cmd += ["--trials", str(n)]
