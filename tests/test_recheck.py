@@ -21,7 +21,24 @@ from vitvs_cli.rotation import (
 )
 
 
+def force_no_roll_first(ctrl) -> list:
+    """Make the controller's first rotation decision "no roll" (what it would have chosen is
+    kept in the returned list, one angle per call); later decisions are its own."""
+    decide = ctrl.compensate_rotation
+    calls: list = []
+
+    def forced(rgb, mask=None):
+        res = decide(rgb, mask)
+        calls.append(res.angle_deg)
+        return replace(res, angle_deg=0.0) if len(calls) == 1 else res
+
+    ctrl.compensate_rotation = forced
+    return calls
+
+
 # the plateau rule -------------------------------------------------------------------------
+
+
 def test_a_falling_error_has_not_plateaued():
     e = 2.0 * 0.97 ** np.arange(60)  # 3% per step: 26% over a window of 10
     assert not error_plateaued(e, 10, 0.05)
@@ -198,16 +215,7 @@ def test_servo_sim_recheck_rolls_back_a_wrong_quarter_turn():
     world = World(load_scene(), cfg)
     T = world.T_goal @ roll(-90.0)
     T[:3, 3] += [0.04, -0.03, 0.05]
-    ctrl = world.controller(0)
-    decide = ctrl.compensate_rotation
-    calls = []
-
-    def forced(rgb, mask=None):
-        res = decide(rgb, mask)
-        calls.append(res.angle_deg)
-        return replace(res, angle_deg=0.0) if len(calls) == 1 else res
-
-    ctrl.compensate_rotation = forced
+    calls = force_no_roll_first(world.controller(0))
     out = run_one(world, 0, T)
     r = out.record
     assert calls[0] == 90.0  # what compensation would have chosen
@@ -251,16 +259,7 @@ def test_grasp_sim_recheck_rolls_the_wrist_by_the_winning_turn():
     session = Session(sc, cfg)
     try:
         spec = trial_plan(sc)[0]
-        ctrl = session.desired[spec.category].controller
-        decide = ctrl.compensate_rotation
-        calls = []
-
-        def forced(rgb, mask=None):
-            res = decide(rgb, mask)
-            calls.append(res.angle_deg)
-            return replace(res, angle_deg=0.0) if len(calls) == 1 else res
-
-        ctrl.compensate_rotation = forced
+        force_no_roll_first(session.desired[spec.category].controller)
         out = run_trial(session, spec)
     finally:
         session.close()
