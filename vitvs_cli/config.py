@@ -14,6 +14,7 @@ Validation that needs the feature code imports it when a config is built, not he
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from numbers import Real
 from typing import ClassVar, Self
@@ -97,6 +98,37 @@ def flat_sections(cls):
     __init__.__doc__ = init.__doc__
     cls.__init__ = __init__
     return cls
+
+
+def check_number(
+    owner: str,
+    name: str,
+    value,
+    lo: float,
+    hi: float = math.inf,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> None:
+    """ConfigError "<owner>: <name> must be a number >= lo [and <= hi], got v" unless value is a
+    real number (not a bool, not NaN) in the range (lo_open / hi_open: strict bounds)."""
+    ok = isinstance(value, Real) and not isinstance(value, bool) and not math.isnan(value)
+    if ok:
+        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        lo_s = f"> {lo:g}" if lo_open else f">= {lo:g}"
+        hi_s = "" if hi == math.inf else f" and {'<' if hi_open else '<='} {hi:g}"
+        raise ConfigError(f"{owner}: {name} must be a number {lo_s}{hi_s}, got {value!r}")
+
+
+def check_integer(owner: str, name: str, value, lo: int, hi: int | None = None) -> None:
+    """ConfigError "<owner>: <name> must be an integer >= lo (or lo..hi), got v" unless value is
+    an integer (not a bool) in the range."""
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= lo
+    if ok and hi is not None:
+        ok = value <= hi
+    if not ok:
+        rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+        raise ConfigError(f"{owner}: {name} must be an integer {rng}, got {value!r}")
 
 
 def _number(x) -> bool:

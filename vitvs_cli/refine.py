@@ -41,12 +41,11 @@ import copy
 import math
 import time
 from dataclasses import dataclass, field
-from numbers import Real
 
 import cv2
 import numpy as np
 
-from .config import StrictConfig
+from .config import StrictConfig, check_integer, check_number
 from .errors import ConfigError, ShapeError
 from .features import DenseExtractor
 from .features.base import Descriptors
@@ -64,22 +63,11 @@ FINE_STRIDES = (1, 2, 7)  # divisors of the 14 px patch, finer than the coarse g
 
 
 def _number(name: str, value, lo: float, hi: float = math.inf, lo_open: bool = False) -> None:
-    ok = isinstance(value, Real) and not isinstance(value, bool) and not math.isnan(value)
-    if ok:
-        ok = (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        lo_s = f"> {lo:g}" if lo_open else f">= {lo:g}"
-        hi_s = "" if hi == math.inf else f" and <= {hi:g}"
-        raise ConfigError(f"refine: {name} must be a number {lo_s}{hi_s}, got {value!r}")
+    check_number("refine", name, value, lo, hi, lo_open)
 
 
 def _integer(name: str, value, lo: int, hi: int | None = None) -> None:
-    ok = isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= lo
-    if ok and hi is not None:
-        ok = value <= hi
-    if not ok:
-        rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
-        raise ConfigError(f"refine: {name} must be an integer {rng}, got {value!r}")
+    check_integer("refine", name, value, lo, hi)
 
 
 def _choice(name: str, value, allowed: tuple) -> None:

@@ -46,6 +46,7 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from .config import check_integer, check_number
 from .errors import ConfigError, VitvsError
 from .features import DenseExtractor
 from .features.base import Descriptors
@@ -652,14 +653,9 @@ class RecheckConfig:
                 f"rotation re-check must be one of {', '.join(RECHECK_MODES)}, got {self.mode!r}"
             )
         for name in ("window", "max_rechecks"):
-            v = getattr(self, name)
-            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
-                raise ConfigError(f"rotation re-check {name} must be an integer >= 1, got {v!r}")
+            check_integer("rotation re-check", name, getattr(self, name), 1)
         for name in ("min_drop", "floor"):
-            v = getattr(self, name)
-            ok = isinstance(v, int | float | np.floating) and not isinstance(v, bool)
-            if not (ok and 0.0 <= float(v) < 1.0):
-                raise ConfigError(f"rotation re-check {name} must be in [0, 1), got {v!r}")
+            check_number("rotation re-check", name, getattr(self, name), 0.0, 1.0, hi_open=True)
 
     @property
     def enabled(self) -> bool:
