@@ -3,18 +3,25 @@
 tests/data/golden/<case>.jsonl holds the records that servo-sim and grasp-sim wrote for a few
 short runs per method (servo-sim under --protocol strict, plus two --protocol authors cases;
 timings and other machine-dependent keys dropped). The test re-runs each case through the CLI
-and compares the records exactly (floats equal: JSON keeps Python floats exactly). A
+and compares the records. Every key, string, integer, flag and list length must be equal.
+Floats depend on the machine: the last bits move between CPUs and library builds (the SIMD
+paths of torch, OpenCV and numpy: on an AMD EPYC with AVX2 the float32 similarities differ from
+the machine that first wrote them in the 7th digit, and 300 servo steps grow that to 2 % of an
+end error, 5 % of a fingertip error, with every stop, iteration count and verdict the same).
+So MACHINE.json records where the goldens were written (CPU, torch's CPU capability, library
+versions): on that machine floats must agree to EXACT_TOL (relative), elsewhere to
+OTHER_MACHINE_TOL -- a change of behaviour still moves a count, a stop or a float by more. A
 deliberate change of behaviour regenerates them:
 
     PYTHONPATH=. OMP_NUM_THREADS=1 python tests/test_golden.py
 
-and the diff of tests/data/golden/ shows what changed. The records come from one machine: a
-different CPU (SIMD paths of OpenCV or numpy) may change the last bits of a float.
+and the diff of tests/data/golden/ shows what changed.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -66,6 +73,68 @@ CASES: dict[str, list[str]] = {
     ],
 }
 
+MACHINE_FILE = GOLDEN / "MACHINE.json"
+#: Relative tolerances of float values (see the module docstring); the rest compares exactly.
+EXACT_TOL = 1e-9
+OTHER_MACHINE_TOL = 0.1
+
+
+def machine() -> dict:
+    """What decides the last bits of the goldens' floats on this machine."""
+    import platform
+
+    import cv2
+    import numpy as np
+    import scipy
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(
+                (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu
+            )
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "arch": platform.machine(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "opencv": cv2.__version__,
+    }
+
+
+def float_tolerance() -> float:
+    written = json.loads(MACHINE_FILE.read_text()) if MACHINE_FILE.exists() else None
+    return EXACT_TOL if written == machine() else OTHER_MACHINE_TOL
+
+
+def differences(got, want, rel_tol: float = EXACT_TOL, path: str = "") -> list[str]:
+    """Where `got` differs from `want`: "path: got != want" per differing leaf (floats within
+    rel_tol agree)."""
+    if isinstance(want, dict) and isinstance(got, dict):
+        if set(got) != set(want):
+            return [f"{path}: keys {sorted(set(got) ^ set(want))} differ"]
+        return [d for k in want for d in differences(got[k], want[k], rel_tol, f"{path}.{k}")]
+    if isinstance(want, list) and isinstance(got, list):
+        if len(got) != len(want):
+            return [f"{path}: {len(got)} items != {len(want)}"]
+        return [
+            d
+            for i, (g, w) in enumerate(zip(got, want, strict=True))
+            for d in differences(g, w, rel_tol, f"{path}[{i}]")
+        ]
+    if isinstance(want, float) and isinstance(got, float) and type(got) is type(want):
+        if got == want or math.isclose(got, want, rel_tol=rel_tol, abs_tol=1e-12):
+            return []
+    elif type(got) is type(want) and got == want:
+        return []
+    return [f"{path}: {got!r} != {want!r}"]
+
+
 #: Keys whose values depend on the machine (timings), dropped before comparing.
 _MACHINE_KEYS = ("time_per_iteration_ms", "rotation_compensation_ms", "wall_time_s", "seconds")
 
@@ -113,8 +182,24 @@ def test_records_equal_the_golden_ones(name, tmp_path, capsys):
     capsys.readouterr()
     want = read_golden(name)
     assert len(got) == len(want)
+    tol = float_tolerance()
     for g, w in zip(got, want, strict=True):
-        assert g == w
+        diff = differences(g, w, tol)
+        assert not diff, f"{len(diff)} differences (float tolerance {tol:g}): {diff[:8]}"
+
+
+def test_differences_see_counts_flags_and_floats_beyond_the_tolerance():
+    want = {"iterations": 40, "converged": True, "end_error_mm": 2.0, "pairs": [1, 2]}
+    assert differences(dict(want), want) == []
+    assert differences({**want, "end_error_mm": 2.0 * (1 + 1e-12)}, want) == []
+    assert differences({**want, "end_error_mm": 2.1}, want) == [".end_error_mm: 2.1 != 2.0"]
+    assert differences({**want, "end_error_mm": 2.1}, want, 0.1) == []
+    assert differences({**want, "iterations": 41}, want, 0.1) == [".iterations: 41 != 40"]
+    assert differences({**want, "converged": 1}, want, 0.1)  # a flag is not an integer
+    assert differences({**want, "pairs": [1]}, want, 0.1) == [".pairs: 1 items != 2"]
+    assert differences({"iterations": 40}, want) == [
+        ": keys ['converged', 'end_error_mm', 'pairs'] differ"
+    ]
 
 
 def _write_all(names) -> None:
@@ -127,6 +212,8 @@ def _write_all(names) -> None:
         text = "".join(json.dumps(r) + "\n" for r in recs)
         (GOLDEN / f"{name}.jsonl").write_text(text)
         print(f"wrote {GOLDEN / name}.jsonl ({len(recs)} records)")
+    MACHINE_FILE.write_text(json.dumps(machine(), indent=2) + "\n")
+    print(f"wrote {MACHINE_FILE}")
 
 
 if __name__ == "__main__":
