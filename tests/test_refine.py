@@ -440,3 +440,21 @@ def test_sim_commands_refuse_bad_refine_and_rotation_score(tmp_path, capsys, com
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1 and needle in lines[0], (extra, err)
         assert not (tmp_path / "run").exists()
+
+
+def test_refine_tally_counts_statuses_and_the_first_refined_step():
+    from vitvs_cli.refine import RefineTally
+
+    t = RefineTally()
+    assert t.to_dict() == {
+        "steps": {},
+        "refined_fraction": 0.0,
+        "first_refined": None,
+        "last": None,
+    }
+    for s in ("waiting", "waiting", "refined", "fallback:disagree", "refined"):
+        t.add(s)
+    d = t.to_dict()
+    assert d["steps"] == {"fallback:disagree": 1, "refined": 2, "waiting": 2}
+    assert d["refined_fraction"] == pytest.approx(0.4)
+    assert d["first_refined"] == 2 and d["last"] == "refined"

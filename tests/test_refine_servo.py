@@ -58,3 +58,14 @@ def test_refine_stage_time_is_reported_per_iteration(runs):
         assert ms["refine"] > 0 and ms["refine_track"] <= ms["refine"]
     for rec in runs["none"]:
         assert not any(k.startswith("refine") for k in rec.time_per_iteration_ms)
+
+
+def test_records_tally_the_hand_over_per_step(runs):
+    for rec in runs["local"]:
+        tally = rec.refine
+        assert sum(tally["steps"].values()) == rec.iterations
+        assert tally["steps"].get("refined", 0) > 0 and 0.0 < tally["refined_fraction"] <= 1.0
+        assert tally["last"] in tally["steps"] and tally["first_refined"] is not None
+        assert "refine" in rec.to_dict()
+    for rec in runs["none"]:  # the paper's method: no tally, the line unchanged
+        assert rec.refine is None and "refine" not in rec.to_dict()

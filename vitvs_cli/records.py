@@ -80,6 +80,8 @@ class ServoRunRecord(Record):
     perturb_seed / perturb_texture: the per-run seed (--protocol strict) or the authors' 1-based
     texture number (--protocol authors) of a perturbed run; perturb_wrapped_fraction: the share
     of the texture's texels that the 8-bit cast wrapped (or clipped). None when unperturbed.
+    refine: refine.RefineTally.to_dict() (steps per hand-over status, the first refined step,
+    the last status) with --refine other than none; None (left out) without refinement.
     time_per_iteration_ms: stage -> mean milliseconds per iteration (render, control_total,
     physics, recording, and the controller's stages: TIMING_KEYS and their breakdown).
     """
@@ -88,7 +90,7 @@ class ServoRunRecord(Record):
     SCHEMA_VERSION = 1
     ID = "run"
     OK = "converged"
-    OPTIONAL = ("recording_note", "perturb_texture", "perturb_wrapped_fraction")
+    OPTIONAL = ("recording_note", "perturb_texture", "perturb_wrapped_fraction", "refine")
     READABLE = (
         "run",
         "stop_reason",
@@ -123,6 +125,7 @@ class ServoRunRecord(Record):
     recording_note: str | None = None
     perturb_texture: int | None = None
     perturb_wrapped_fraction: float | None = None
+    refine: dict | None = None
 
 
 @dataclass
@@ -133,13 +136,14 @@ class GraspTrialRecord(Record):
     None (with --rotation-recheck, "rechecks" too). object_start (task grasp) or base_offset
     (task box): the trial's random draw.
     task: one of TASKS; task_of() reads it from older lines too.
+    refine: as ServoRunRecord.refine (the servo steps of the trial).
     """
 
     KIND = "grasp-sim trial"
     SCHEMA_VERSION = 1
     ID = "trial"
     OK = "success"
-    OPTIONAL = ("object_start", "base_offset", "recording_note")
+    OPTIONAL = ("object_start", "base_offset", "recording_note", "refine")
     READABLE = ("trial", "category", "instance", "backbone", "success", "failure_reason")
     #: the tasks grasp-sim writes (scene kinds)
     TASKS = ("grasp", "box")
@@ -176,6 +180,7 @@ class GraspTrialRecord(Record):
     wall_time_s: float
     time_per_iteration_ms: dict
     recording_note: str | None = None
+    refine: dict | None = None
 
     @classmethod
     def task_of(cls, obj: dict) -> str:

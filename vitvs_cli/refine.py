@@ -206,6 +206,41 @@ class RefineResult:
         return self.status == "refined"
 
 
+class RefineTally:
+    """What the refinement did over one run or trial, for its record: how many steps ended in
+    each status ("refined", "waiting", "fallback:<reason>"), the first refined step and the
+    status of the last step.
+
+        tally = RefineTally()
+        tally.add(step.refine_status)   # once per control step
+        record["refine"] = tally.to_dict()
+    """
+
+    def __init__(self) -> None:
+        self.steps: dict[str, int] = {}
+        self.first_refined: int | None = None
+        self.last: str | None = None
+        self.n = 0
+
+    def add(self, status: str) -> None:
+        if status == "refined" and self.first_refined is None:
+            self.first_refined = self.n
+        self.steps[status] = self.steps.get(status, 0) + 1
+        self.last = status
+        self.n += 1
+
+    def to_dict(self) -> dict:
+        """{steps: {status: count} (sorted), refined_fraction (of the steps; NaN-free: 0.0
+        without steps), first_refined (step index or None), last (status or None)}."""
+        refined = self.steps.get("refined", 0)
+        return {
+            "steps": dict(sorted(self.steps.items())),
+            "refined_fraction": refined / self.n if self.n else 0.0,
+            "first_refined": self.first_refined,
+            "last": self.last,
+        }
+
+
 # --------------------------------------------------------------------------- geometry helpers
 
 

@@ -43,6 +43,7 @@ from ..errors import ConfigError
 from ..geometry import apply_camera_twist, pose_error, roll
 from ..ibvs import EmaFilter, clamp_twist
 from ..records import ServoRunRecord, rotation_record
+from ..refine import RefineTally
 from ..runs import STOP_REASONS, BatchResult, ItemResult, item_seed, run_batch
 from .metrics import run_metrics
 from .poses import benchmark_poses
@@ -288,12 +289,15 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     # authors take them after find_and_set_best_pose; strict: those of the sampled pose
     monitor = StopMonitor(sr, *pose_error(T if authors else T_start, T_goal))
     poses, twists, errs, npairs = [T_start, T] if rotation else [T_start], [], [], []
+    tally = RefineTally() if cfg.controller.refine != "none" else None
     decision = None
     for it in range(sr.max_iterations):
         t0 = time.perf_counter()
         obs, frame = world.observe(renderer, T)
         t1 = time.perf_counter()
         step = ctrl.step(obs)
+        if tally is not None:
+            tally.add(step.refine_status)
         ok = usable(step, sr.min_pairs)
         for k, s in step.timings.items():
             stage_sums[k] = stage_sums.get(k, 0.0) + s
@@ -353,6 +357,7 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
             k: 1000.0 * v / max(iters, 1) for k, v in {**timing, **stage_sums}.items()
         },
         rotation_compensation_ms=1000.0 * rotation_s,
+        refine=None if tally is None else tally.to_dict(),
     )
     arrays = {
         "poses": poses,

@@ -55,6 +55,7 @@ from ...controllers import Observation
 from ...errors import ConfigError
 from ...geometry import invert, pose_error, roll
 from ...records import GraspTrialRecord, rotation_record
+from ...refine import RefineTally
 from ...runs import ItemResult, StopRule, item_seed
 from .objects import catalogue
 from .outcome import (
@@ -383,6 +384,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
     reason = "max_iterations"
     since_roll = 0  # the step count at the last re-check roll
     stop = StopRule(ctl.settle_velocity, ctl.settle_window, ctl.lost_window)
+    tally = RefineTally() if cfg.controller.refine != "none" else None
     for it in range(ctl.max_iterations):
         t0 = time.perf_counter()
         frame = world.render()
@@ -390,6 +392,8 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         obs = Observation(frame.rgb, frame.depth, m, frame.T_world_cam)
         t1 = time.perf_counter()
         step = ctrl.step(obs)
+        if tally is not None:
+            tally.add(step.refine_status)
         t2 = time.perf_counter()
         if recorder is not None:
             recorder.step(
@@ -531,6 +535,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         sim_time_s=sim_t,
         wall_time_s=time.perf_counter() - wall0,
         time_per_iteration_ms={k: 1000.0 * v / max(iters, 1) for k, v in timing.items()},
+        refine=None if tally is None else tally.to_dict(),
     )
     arrays = {
         "camera_poses": np.stack(poses),
