@@ -199,6 +199,12 @@ CASES = [
     ("servo-no-converged", [*PBVS, "-o", "{b}/noconv"], 2, "no 'converged'"),
     ("servo-other-config", [*PBVS, "--gain", "0.5", "-o", "{b}/runs_ok"], 2, "another"),
     ("servo-out-under-file", [*PBVS, "-o", "{b}/file/s"], 2, "file/s"),
+    (
+        "servo-refine-option",
+        ["servo-sim", *SIFT, "--refine", "local", "--refine-option", "bogus=1", "-o", "{w}/s"],
+        2,
+        "unknown option(s) bogus",
+    ),
     # grasp-sim
     ("grasp-task", ["grasp-sim", "--task", "nope"], 2, "nope"),
     ("grasp-resolution", ["grasp-sim", "--resolution", "10x10"], 2, "resolution"),
@@ -209,6 +215,12 @@ CASES = [
     ("grasp-shard", ["grasp-sim", *SIFT, "--shard", "x", "-o", "{w}/g"], 2, "shard"),
     ("grasp-mask", ["grasp-sim", *SIFT, "--mask", "nope", "-o", "{w}/g"], 2, "mask"),
     ("grasp-renderer", ["grasp-sim", *SIFT, "--renderer", "nope", "-o", "{w}/g"], 2, "renderer"),
+    (
+        "grasp-refine-option",
+        ["grasp-sim", *SIFT, "--refine", "local", "--refine-option", "min_pairs=1", "-o", "{w}/g"],
+        2,
+        "min_pairs",
+    ),
     # report
     ("report-missing", ["report", "{b}/nothere", "-o", "{w}/rep"], 2, "nothere"),
     ("report-empty-dir", ["report", "{b}/emptydir", "-o", "{w}/rep"], 2, "emptydir"),

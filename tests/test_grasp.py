@@ -198,6 +198,18 @@ def test_generated_instances_load_with_collision_shapes(tmp_path):
             r"control.period_s: must be a whole number",
         ),
         (lambda s: s + "\n[[oops", r"not valid TOML"),
+        (
+            lambda s: s.replace('local_method = "lk"', 'local_method = "lk"\nlocal_methd = 1'),
+            r"unknown key\(s\) refine.local_methd",
+        ),
+        (
+            lambda s: s.replace('local_method = "lk"', 'local_method = "sad"'),
+            r"\[refine\] unknown local_method .sad.; expected one of lk, ncc",
+        ),
+        (
+            lambda s: s.replace('local_method = "lk"', 'mode = "local"'),
+            r"refine.mode: the mode is --refine MODE",
+        ),
     ],
 )
 def test_bad_scene_files_give_one_line_errors(tmp_path, edit, message):
@@ -498,3 +510,19 @@ def test_planar_pose_and_looking_down_frames():
     np.testing.assert_allclose(T[:3, 1], [-1, 0, 0])  # image down = world -x (toward the robot)
     P = planar_pose(0.1, 0.2, 90.0)
     np.testing.assert_allclose(P[:3, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_scene_refine_options_apply_only_with_a_refine_mode():
+    scene = default_scene("grasp")
+    assert scene.refine == {"local_method": "lk", "fine_ransac_px": 0.0}
+    assert "refine" not in scene.to_dict()  # recorded as the controller's, where they apply
+    paper = GraspConfig.for_scene(scene, backbone="dense-sift")
+    assert paper.controller.refine_options == {}
+    local = GraspConfig.for_scene(scene, backbone="dense-sift", refine="local")
+    rc = local.controller.refine_config
+    assert (rc.mode, rc.local_method, rc.fine_ransac_px) == ("local", "lk", 0.0)
+    mine = GraspConfig.for_scene(
+        scene, backbone="dense-sift", refine="local", refine_options={"local_method": "ncc"}
+    )
+    rc = mine.controller.refine_config
+    assert (rc.local_method, rc.fine_ransac_px) == ("ncc", 0.0)  # overridden key by key

@@ -465,6 +465,18 @@ def test_9_options_the_backbone_ignores_are_warned_about(tmp_path, capfd):
     assert code == 0 and err == ""
 
 
+def test_9_refine_options_without_a_refine_mode_are_warned_about(tmp_path, capfd):
+    argv = ["match", *SIFT, "--refine-option", "engage_below=2", "-o", str(tmp_path / "m.npz")]
+    code, _, err = run(argv, capfd)
+    assert code == 0
+    assert err.strip() == (
+        "vitvs: warning: --refine-option is ignored without --refine MODE (the refine mode is none)"
+    )
+    argv[-2:-2] = ["--refine", "local"]
+    code, _, err = run(argv, capfd)
+    assert code == 0 and err == ""
+
+
 @pytest.mark.parametrize("overwrite", [False, True])
 def test_9_stale_temporary_files_are_removed(overwrite, tmp_path):
     out = tmp_path / "r"

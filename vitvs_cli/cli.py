@@ -161,9 +161,16 @@ def warn_unused_options(backbone: str, **given) -> None:
             )
 
 
-def _refine_options(items: list[str] | None) -> dict:
-    """{key: value} from KEY=VALUE strings; values are JSON (2, 0.5, true, null) or text."""
+def _refine_options(items: list[str] | None, mode: str) -> dict:
+    """{key: value} from KEY=VALUE strings; values are JSON (2, 0.5, true, null) or text.
+    A VitvsWarning when they are given with refine mode none (nothing uses them)."""
     out: dict = {}
+    if items and mode == "none":
+        warnings.warn(
+            "--refine-option is ignored without --refine MODE (the refine mode is none)",
+            VitvsWarning,
+            stacklevel=2,
+        )
     for item in items or []:
         key, sep, text = item.partition("=")
         key = key.strip().replace("-", "_")
@@ -296,7 +303,7 @@ def match(
         stride=stride,
         gain=gain,
         refine=refine,
-        refine_options=_refine_options(refine_option),
+        refine_options=_refine_options(refine_option, refine),
     )
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
@@ -537,6 +544,7 @@ def servo_sim(
     rotation_recheck: RotationRecheck = V.rotation_recheck,
     rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,
+    refine_option: RefineOption = None,
     scene: Annotated[
         Path | None, typer.Option(help="scene file (default: assets/scenes/poster.toml)")
     ] = None,
@@ -593,6 +601,7 @@ def servo_sim(
         rotation_recheck=rotation_recheck,
         rotation_recheck_window=rotation_recheck_window,
         refine=refine,
+        refine_options=_refine_options(refine_option, refine),
         input_size=size,
         beta=beta,
         num_pairs=pairs,
@@ -678,6 +687,7 @@ def grasp_sim(
     rotation_recheck: RotationRecheck = V.rotation_recheck,
     rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,
+    refine_option: RefineOption = None,
     trials: Annotated[
         int | None, typer.Option(help="trials per instance (default: the scene's)")
     ] = None,
@@ -739,6 +749,7 @@ def grasp_sim(
         rotation_recheck=rotation_recheck,
         rotation_recheck_window=rotation_recheck_window,
         refine=refine,
+        refine_options=_refine_options(refine_option, refine),
         renderer=renderer,
         seed=seed,
     )

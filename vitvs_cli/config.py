@@ -569,8 +569,10 @@ class GraspConfig(StrictConfig):
 
     @classmethod
     def for_scene(cls, scene, **options) -> GraspConfig:
-        """The configuration with the controller options of a GraspScene's [features] and
-        [control] sections, then `options` (flat, e.g. backbone="dense-sift", seed=1)."""
+        """The configuration with the controller options of a GraspScene's [features],
+        [control] and [refine] sections, then `options` (flat, e.g. backbone="dense-sift",
+        seed=1). The scene's [refine] options apply only with a refine mode other than none
+        (the paper's configuration stays as it was); refine_options override them key by key."""
         f, c = scene.features, scene.control
         from_scene = {
             "input_size": f.input_size,
@@ -580,7 +582,10 @@ class GraspConfig(StrictConfig):
             "alpha": c.alpha,
             "max_velocity": c.max_velocity,
         }
-        return cls(**{**from_scene, **options})
+        refine = dict(options.pop("refine_options", None) or {})
+        if options.get("refine", "none") != "none":
+            refine = {**scene.refine, **refine}
+        return cls(**{**from_scene, **options, "refine_options": refine})
 
     @property
     def seed(self) -> int:

@@ -23,6 +23,9 @@ lifting) show every key with its meaning. Sections:
     [placement]   optional: x_m, y_m (ranges, world), yaw_deg (range): the test instance
     [base_offset] optional: xy_m (uniform +-), yaw_deg (uniform +-): the robot base
     [grasp]       approach_m, lift_m, hold_s, success_height_m, speed_mps, settle_s
+    [refine]      optional: options of the refinement stage (vitvs_cli/refine.py RefineConfig,
+                  any but mode) for this scene, used with --refine other than none;
+                  --refine-option overrides them key by key
     [categories.<name>]  reference, instances, trials (int or one per instance),
                   reference_xy_m, reference_yaw_deg, desired_camera_xyz_m (reference object
                   frame), desired_camera_yaw_deg, grasp_xyz_m (gripper = panda_grasptarget in
@@ -367,6 +370,7 @@ class GraspScene:
     base_offset: BaseOffset | None
     grasp: GraspMotion
     categories: tuple[Category, ...]
+    refine: dict = dataclasses.field(default_factory=dict)
     source: str = ""
 
     def __post_init__(self) -> None:
@@ -406,6 +410,7 @@ class GraspScene:
             raise ConfigError("placement: a grasp scene needs a [placement] section")
         if self.kind == "box" and self.base_offset is None:
             raise ConfigError("base_offset: a box scene needs a [base_offset] section")
+        check_refine_options(self.refine)
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -500,9 +505,30 @@ class GraspScene:
         return dataclasses.replace(self, categories=cats)
 
     def to_dict(self) -> dict:
+        """For config.json. Without [refine]: its options are recorded where they apply, in
+        the controller's refine_options (a --refine none run does not depend on them)."""
         d = dataclasses.asdict(self)
+        del d["refine"]
         d["categories"] = [dataclasses.asdict(c) for c in self.categories]
         return d
+
+
+def check_refine_options(options: dict) -> None:
+    """A [refine] section: RefineConfig options but the mode, valid together (ConfigError
+    naming the key otherwise)."""
+    from ...refine import RefineConfig
+
+    if not isinstance(options, dict):
+        raise ConfigError(f"refine: expected a table [refine], got {options!r}")
+    if "mode" in options:
+        raise ConfigError("refine.mode: the mode is --refine MODE, not a scene setting")
+    unknown = sorted(set(options) - RefineConfig.option_names())
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(f'refine.{k}' for k in unknown)}")
+    try:
+        RefineConfig.from_dict(options)
+    except ConfigError as e:
+        raise ConfigError(f"[refine] {str(e).removeprefix('refine: ')}") from None
 
 
 # Reading ------------------------------------------------------------------------------------
@@ -535,7 +561,7 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
         raise InputFileError(path, f"cannot read ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise InputFileError(path, f"not valid TOML ({e})") from None
-    unknown = sorted(set(data) - set(_SCHEMA) - {"categories"})
+    unknown = sorted(set(data) - set(_SCHEMA) - {"categories", "refine"})
     if unknown:
         raise InputFileError(path, f"unknown section(s) {', '.join(unknown)}")
     vals: dict[str, dict | None] = {}  # [task] stays a dict; the others become Sections
@@ -559,7 +585,11 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
             cats.append(Category(name=name, **{**c, "trials": trials}))
         secs = {k: None if vals[k] is None else cls(**vals[k]) for k, cls in SECTION_TYPES.items()}
         return GraspScene(
-            kind=vals["task"]["kind"], **secs, categories=tuple(cats), source=str(path)
+            kind=vals["task"]["kind"],
+            **secs,
+            categories=tuple(cats),
+            refine=dict(data.get("refine", {})),
+            source=str(path),
         )
     except ConfigError as e:
         msg = str(e)
