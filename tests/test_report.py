@@ -367,11 +367,13 @@ def test_grasp_sim_prints_the_table_ii_that_report_writes(tmp_path):
     assert "| mug | mug_black | 0/1 (0%) | 1/1 (100%) |" in table
     assert "| dense-sift | box_lifting | not_converged | 1 |" in table
     assert "| dense-sift | 1/2 (50%) |" in table  # box lifting
-    # grasp-sim adds what its own records hold: fingertip error 5.56, 5.56, 9.02, 9.02, 5.56 mm
-    # and tilt 2.66, 2.66, 8.30, 8.30, 2.66 deg (5 grasps executed), wall times 10 30 11 30 20 0.5
-    assert (
-        tail
-        == "5/6; median at the fingertips 5.6 mm, tilt 2.7 deg; median wall time a trial 15.5 s"
+    # grasp-sim adds what its own records hold: the fingertip error and tilt of the 5 executed
+    # grasps (golden trial 0 three times, trial 1 twice: the median is trial 0's; the golden
+    # values move in their last digits between machines) and wall times 10 30 11 30 20 0.5
+    g0 = json.loads(GOLDEN_GRASP.read_text().splitlines()[0])["grasp"]
+    assert tail == (
+        f"5/6; median at the fingertips {g0['tcp_error_mm']:.1f} mm, tilt {g0['tilt_deg']:.1f} "
+        "deg; median wall time a trial 15.5 s"
     )
 
 
