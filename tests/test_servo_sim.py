@@ -5,11 +5,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from vitvs_cli.cli import main
+from vitvs_cli.errors import ConfigError
 from vitvs_cli.record import read_entities
 from vitvs_cli.runs import read_records as read_runs
-from vitvs_cli.sim.metrics import ape_line, ape_pbvs, path_length, summarize
+from vitvs_cli.sim.metrics import (
+    ape_line,
+    ape_pbvs,
+    authors_ruler,
+    path_length,
+    run_metrics,
+    summarize,
+)
 from vitvs_cli.sim.scene import load_scene
 from vitvs_cli.sim.servo_run import ServoConfig, World, roll, run_one, start_poses
 
@@ -495,3 +504,55 @@ def test_perturbed_run_records_name_their_texture_and_its_wrapped_share(tmp_path
         assert r["perturb_wrapped_fraction"] == out_of_range_fraction(img)
     plain = records("--protocol", "strict")
     assert all("perturb_wrapped_fraction" not in r for r in plain)
+
+
+def _at(x: float, yaw_deg: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+    T[0, 3] = x
+    return T
+
+
+def test_the_authors_ruler_walks_the_line_in_as_many_steps_as_the_run():
+    goal = _at(0.0)
+    # a straight walk at constant speed from the first recorded pose: APE 0, ratio 1
+    walk = np.stack([_at(x) for x in np.linspace(0.4, 0.0, 5)])
+    assert authors_ruler(walk, goal) == pytest.approx((0.0, 0.0, 1.0))
+    # at the goal after one step and staying: the line point i/4 of the way is 0.75, 0.5,
+    # 0.25 of the 0.4 m off -> APE (0 + 0.3 + 0.2 + 0.1 + 0) / 5 = 0.12 m; the path is straight
+    jump = np.stack([_at(0.4), *[_at(0.0)] * 4])
+    assert authors_ruler(jump, goal) == pytest.approx((0.12, 0.0, 1.0))
+    # jitter of 1 cm at the goal after it adds its path: (0.4 + 3 * 0.01) / 0.4
+    jitter = np.stack([_at(0.4), _at(0.0), _at(0.01), _at(0.0), _at(0.01)])
+    assert authors_ruler(jitter, goal)[2] == pytest.approx(0.43 / 0.4)
+    # rotation: 90 deg off at the first pose, at the goal after: the nlerp of the quaternions
+    # at t = i / 2 is 2 atan2((1 - t) sin 45, (1 - t) cos 45 + t) from the goal (90, 45, 0
+    # deg), so the poses are 0, 45 and 0 deg off it
+    turn = np.stack([_at(0.0, 90.0), _at(0.0), _at(0.0)])
+    t = np.array([0.0, 0.5, 1.0])
+    s45 = np.sin(np.pi / 4)
+    ref = 2 * np.arctan2((1 - t) * s45, (1 - t) * s45 + t)
+    want = np.mean(np.abs(ref - np.radians([90.0, 0.0, 0.0])))
+    ape_t, ape_r, _ = authors_ruler(turn, goal)
+    assert ape_t == 0.0 and ape_r == pytest.approx(want)
+    assert np.isnan(authors_ruler(walk[:0], goal)).all()
+
+
+def test_run_metrics_with_the_authors_ruler_starts_after_the_first_step():
+    goal = _at(0.0)
+    poses = np.stack([_at(0.5), _at(0.4), *[_at(0.0)] * 4])  # start, after step 1, ...
+    m = run_metrics(poses, goal, None, "authors")
+    assert m["ape_cm"] == pytest.approx(100 * 0.12) and m["length_ratio"] == pytest.approx(1.0)
+    assert m["path_length_m"] == pytest.approx(0.5)  # the whole path
+    rolled = np.stack([_at(0.5), *poses])  # rotation compensation's rolled start: skip 1
+    assert run_metrics(rolled, goal, None, "authors", skip=1)["ape_cm"] == pytest.approx(12.0)
+
+
+def test_each_protocol_has_its_ruler_and_the_label_names_another():
+    assert ServoConfig(protocol="authors").ape_reference == "authors"
+    assert ServoConfig(protocol="strict").ape_reference == "pbvs"
+    other = ServoConfig(protocol="authors", ape_reference="pbvs", method="orb")
+    assert other.label.endswith("[authors, bilinear, ape pbvs]")
+    assert ServoConfig(method="orb").label.endswith("[authors, bilinear]")
+    with pytest.raises(ConfigError, match="--ape-reference must be one of authors, pbvs, line"):
+        ServoConfig(ape_reference="geodesic")

@@ -569,7 +569,13 @@ def servo_sim(
     settle_window: Annotated[
         int, typer.Option(help="strict: ... for this many iterations")
     ] = S.settle_window,
-    ape_reference: Annotated[str, typer.Option(help="pbvs or line")] = S.ape_reference,
+    ape_reference: Annotated[
+        str | None,
+        typer.Option(
+            help="ruler of APE and length ratio: authors (their eval scripts), pbvs (the ideal "
+            "PBVS run) or line (default: the protocol's: authors / strict -> pbvs)"
+        ),
+    ] = S.ape_reference,
     record: Annotated[
         str, typer.Option(help="an .rrd per run: all, failed, none or N (the first N)")
     ] = "failed",

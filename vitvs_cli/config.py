@@ -384,6 +384,9 @@ def _refuse_random_weights(weights, command: str) -> None:
 #: (vitvs_cli/sim/poster.py), spelled here so the config stays cheap to import.
 PROTOCOLS = ("authors", "strict")
 TEXTURE_FILTERS = ("bilinear", "mipmap")
+#: The rulers of APE and length ratio (sim/metrics.py), and each protocol's own.
+APE_REFERENCES = ("authors", "pbvs", "line")
+PROTOCOL_APE_REFERENCE = {"authors": "authors", "strict": "pbvs"}
 #: The controller options of the authors' benchmark code, set by protocol "authors": EMA from
 #: the first twist, integer pixels, unknown depth -> 100 m, ORB with 1000 features.
 AUTHORS_CONTROLLER = {
@@ -409,6 +412,9 @@ class ServoConfig(StrictConfig):
     divergence_factor, per-run perturbation seeds, rotation compensation on the image).
     settle_velocity, settle_window, lost_window and divergence_factor are strict's only.
     texture_filter: "bilinear" or "mipmap" (the poster renderer's).
+    ape_reference: the ruler of APE and length ratio (sim/metrics.py): "authors" (their eval
+    scripts; the default under --protocol authors), "pbvs" (the ideal PBVS run; strict's
+    default) or "line"; None resolves to the protocol's.
     """
 
     config_name = "servo-sim"
@@ -426,7 +432,7 @@ class ServoConfig(StrictConfig):
     divergence_factor: float = 2.0
     perturb: str | None = None  # None, "authors" or "clipped"
     pose_seed: int = 41
-    ape_reference: str = "pbvs"
+    ape_reference: str | None = None  # None: the protocol's (APE_REFERENCES)
     protocol: str = "authors"
     texture_filter: str = "bilinear"
 
@@ -451,8 +457,13 @@ class ServoConfig(StrictConfig):
             object.__setattr__(self, "controller", self.controller.replace(**fixed))
         if self.perturb not in (None, "authors", "clipped"):
             raise ConfigError(f"--perturb must be authors or clipped, got {self.perturb!r}")
-        if self.ape_reference not in ("pbvs", "line"):
-            raise ConfigError(f"ape reference must be pbvs or line, got {self.ape_reference!r}")
+        if self.ape_reference is None:
+            object.__setattr__(self, "ape_reference", PROTOCOL_APE_REFERENCE[self.protocol])
+        if self.ape_reference not in APE_REFERENCES:
+            raise ConfigError(
+                f"--ape-reference must be one of {', '.join(APE_REFERENCES)}, "
+                f"got {self.ape_reference!r}"
+            )
         for name in ("max_iterations", "settle_window", "lost_window"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -520,7 +531,10 @@ class ServoConfig(StrictConfig):
             if c.refine != ViTVSConfig.refine:
                 s += f" refine {c.refine}"
         s += f" perturbed ({self.perturb})" if self.perturb else " unperturbed"
-        return s + f" [{self.protocol}, {self.texture_filter}]"
+        ruler = ""
+        if self.ape_reference != PROTOCOL_APE_REFERENCE[self.protocol]:
+            ruler = f", ape {self.ape_reference}"
+        return s + f" [{self.protocol}, {self.texture_filter}{ruler}]"
 
 
 def _recheck_suffix(c: ViTVSConfig) -> str:

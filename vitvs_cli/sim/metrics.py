@@ -9,6 +9,15 @@ Per run (from pose sequences T_world_cam (N+1, 4, 4), iteration 0 = start pose):
                    straight segment start -> goal (closest point; rotation compared with the
                    slerp at that point's fraction of the segment).
     length ratio   camera path length / reference (PBVS) path length
+The authors' ruler (reference "authors", the default under --protocol authors): their
+evaluation scripts (catkin_ws/ibvs/src/eval/eval_ape_calc.py, eval_lenght_ratio.py) read the
+camera poses recorded after each control step (their history starts after the first step) and
+    APE            pose i of N against the point i / (N - 1) of the way along the straight line
+                   from the first recorded position to the goal (np.linspace(0, 1, N): the
+                   line is walked in as many steps as the run took), the orientation against
+                   the normalised linear interpolation of the quaternions (shortest way)
+    length ratio   path length over the recorded poses / straight distance from the first
+                   recorded position to the goal
 Per method: convergence rate over all runs; everything else mean +- std over converged runs.
 """
 
@@ -55,6 +64,34 @@ def ape_line(poses: np.ndarray, T_goal: np.ndarray) -> tuple[float, float]:
     return float(dt.mean()), float(dr.mean())
 
 
+def _nlerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Normalised linear interpolation of unit quaternions (N,) -> (N, 4), the shorter way."""
+    if q0 @ q1 < 0:
+        q1 = -q1
+    q = (1.0 - t)[:, None] * q0 + t[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def authors_ruler(recorded: np.ndarray, T_goal: np.ndarray) -> tuple[float, float, float]:
+    """(APE translation m, APE rotation rad, length ratio) as the authors' eval scripts compute
+    them (module docstring) from `recorded` (N, 4, 4): the poses after each control step.
+    NaN for all three without a recorded pose (and the ratio where the first pose is the goal).
+    """
+    n = len(recorded)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan")
+    t = np.linspace(0.0, 1.0, n)
+    p = recorded[:, :3, 3]
+    line = (1.0 - t)[:, None] * p[0] + t[:, None] * T_goal[:3, 3]
+    dt = np.linalg.norm(p - line, axis=1)
+    q = Rotation.from_matrix(np.stack([recorded[0, :3, :3], T_goal[:3, :3]])).as_quat()
+    ref = Rotation.from_quat(_nlerp(q[0], q[1], t)).as_matrix()
+    dr = _rot_angles(recorded[:, :3, :3], ref)
+    straight = float(np.linalg.norm(T_goal[:3, 3] - p[0]))
+    ratio = path_length(recorded) / straight if straight > 0 else float("nan")
+    return float(dt.mean()), float(dr.mean()), ratio
+
+
 def run_metrics(
     poses: np.ndarray,
     T_goal: np.ndarray,
@@ -67,6 +104,8 @@ def run_metrics(
 
     skip: leading poses left out of APE (the rolled start of rotation compensation sits at
     index 1 before any control step, so APE starts there to line up with the reference).
+    ape_reference "authors": APE and length ratio by authors_ruler over the poses after each
+    control step (poses[skip + 1:]); path_length_m stays the whole path.
     """
     t0, r0 = pose_error(poses[0], T_goal)
     t1, r1 = pose_error(poses[-1], T_goal)
@@ -79,6 +118,10 @@ def run_metrics(
         "path_length_m": path_length(poses),
     }
     tail = poses[skip:]
+    if ape_reference == "authors":
+        at, ar, out["length_ratio"] = authors_ruler(poses[skip + 1 :], T_goal)
+        out["ape_cm"], out["ape_deg"] = 100.0 * at, float(np.degrees(ar))
+        return out
     if ape_reference == "line" or reference is None:
         at, ar = ape_line(tail, T_goal)
     else:
