@@ -144,3 +144,14 @@ def test_diverging_needs_a_sustained_growing_error():
     assert not diverging(grow, window=4, factor=4.5)
     assert not diverging([*grow[:-1], float("nan")], window=4)
     assert not diverging(grow[:4], window=4)
+
+
+def test_diverging_needs_the_error_back_above_a_share_of_where_it_started():
+    # near the goal the best error can be 0 (pairs on a still background without a mask):
+    # a wobble there is "more than twice the best" but not a divergence
+    near = [10.0, 4.0, 0.0, 0.5, 1.0, 1.5, 2.0]
+    assert not diverging(near, window=4, factor=2.0, floor=0.5)
+    assert diverging(near, window=4, factor=2.0, floor=0.0)  # the rule without its floor
+    back = [10.0, 4.0, 0.0, 6.0, 7.0, 8.0, 9.0]  # back above half the first error, growing
+    assert diverging(back, window=4, factor=2.0, floor=0.5)
+    assert not diverging(back, window=4, factor=2.0, floor=0.95)

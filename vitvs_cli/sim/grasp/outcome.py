@@ -141,17 +141,27 @@ def tcp_error(T_world_tcp: np.ndarray, T_world_grasp: np.ndarray) -> tuple[float
     return float(np.linalg.norm(d)), approach_tilt_deg(T_world_tcp, T_world_grasp)
 
 
-def diverging(errors, window: int = 10, factor: float = 2.0) -> bool:
+def diverging(errors, window: int = 10, factor: float = 2.0, floor: float = 0.5) -> bool:
     """The feature error (one value per step, NaN for a step without a result) has been above
-    `factor` times its best value so far for the last `window` steps and grew over them."""
+    `factor` times its best value so far and above `floor` times its first value for the last
+    `window` steps, and grew over them.
+
+    The floor keeps a servo near its goal from reading as diverging: there the best error can
+    be tiny (exactly 0 when, without a mask, the pairs sit on the still background), and any
+    wobble is then "twice the best". Diverging means the error has climbed back to a sizeable
+    share of where it started.
+    """
     e = np.asarray(errors, float)
     if window < 2 or len(e) < window + 1:
         return False
     last = e[-window:]
     if not np.isfinite(last).all():
         return False
-    best = np.nanmin(e[:-window]) if np.isfinite(e[:-window]).any() else np.inf
-    return bool(np.isfinite(best) and (last > factor * best).all() and last[-1] > last[0])
+    seen = e[:-window][np.isfinite(e[:-window])]
+    if not len(seen):
+        return False
+    limit = max(factor * float(seen.min()), floor * float(seen[0]))
+    return bool((last > limit).all() and last[-1] > last[0])
 
 
 def judge(log: GraspLog, tol: Tolerances = Tolerances()) -> Outcome:  # noqa: B008 - frozen

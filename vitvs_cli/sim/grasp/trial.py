@@ -87,8 +87,10 @@ STAGES = ("render", "features", "matching", "control", "physics", "recording")
 #: Repeats per instance that trial ids leave room for (trial_id).
 MAX_REPEATS = 1000
 #: The servo is stopped as diverging when its feature error stays above this factor times its
-#: best value for control.lost_window steps and grows over them (outcome.diverging).
+#: best value and above DIVERGE_FLOOR times its first value for control.lost_window steps and
+#: grows over them (outcome.diverging).
 DIVERGE_FACTOR = 2.0
+DIVERGE_FLOOR = 0.5
 
 
 @dataclass(frozen=True)
@@ -415,7 +417,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         errs.append(step.error_norm if step.ok else float("nan"))
         npairs.append(len(step.correspondences))
         # after a re-check's roll the error is that of the new pairs: judged from there on
-        if diverging(errs[since_roll:], ctl.lost_window, DIVERGE_FACTOR):
+        if diverging(errs[since_roll:], ctl.lost_window, DIVERGE_FACTOR, DIVERGE_FLOOR):
             reason = "diverged"
             break
         why = stop.update(step.ok, step.twist)
