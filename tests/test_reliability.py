@@ -175,7 +175,9 @@ def test_1_sigint_to_servo_sim_exits_130_and_keeps_runs(tmp_path):
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     log = out / "runs.jsonl"
     try:
-        for _ in range(1200):  # poll (no timing asserted): until a run is logged
+        # poll (no timing asserted) until a run is logged; a loaded machine may take minutes
+        # to import and start the job, so the cap is generous (it failed at 60 s under load)
+        for _ in range(12000):
             if log.exists() and log.read_bytes().count(b"\n") >= 1 or p.poll() is not None:
                 break
             try:
