@@ -455,27 +455,28 @@ def test_9_weights_only_advice_is_not_passed_on(tmp_path):
     assert "weights_only=False" not in msg and "\n" not in msg and "state_dict" in msg
 
 
-def test_9_options_the_backbone_ignores_are_warned_about(tmp_path, capfd):
-    argv = ["match", *SIFT, "--layer", "5", "-o", str(tmp_path / "m.npz")]
-    code, _, err = run(argv, capfd)
-    assert code == 0
-    assert err.strip() == (
-        "vitvs: warning: --layer 5 is ignored: backbone dense-sift does not use it "
-        "(only dinov2_* backbones do)"
-    )
-    code, _, err = run(["match", *SIFT, "-o", str(tmp_path / "m.npz")], capfd)
-    assert code == 0 and err == ""
-
-
-def test_9_refine_options_without_a_refine_mode_are_warned_about(tmp_path, capfd):
-    argv = ["match", *SIFT, "--refine-option", "engage_below=2", "-o", str(tmp_path / "m.npz")]
-    code, _, err = run(argv, capfd)
-    assert code == 0
-    assert err.strip() == (
-        "vitvs: warning: --refine-option is ignored without --refine MODE (the refine mode is none)"
-    )
-    argv[-2:-2] = ["--refine", "local"]
-    code, _, err = run(argv, capfd)
+@pytest.mark.parametrize(
+    ("option", "warning", "used"),
+    [
+        (
+            ["--layer", "5"],
+            "--layer 5 is ignored: backbone dense-sift does not use it "
+            "(only dinov2_* backbones do)",
+            None,  # dense-sift never uses it: without the option, no warning
+        ),
+        (
+            ["--refine-option", "engage_below=2"],
+            "--refine-option is ignored without --refine MODE (the refine mode is none)",
+            ["--refine", "local"],  # with a refine mode it is used: no warning
+        ),
+    ],
+)
+def test_9_ignored_options_are_warned_about(tmp_path, capfd, option, warning, used):
+    out = ["-o", str(tmp_path / "m.npz")]
+    code, _, err = run(["match", *SIFT, *option, *out], capfd)
+    assert code == 0 and err.strip() == f"vitvs: warning: {warning}"
+    quiet = ["match", *SIFT, *out] if used is None else ["match", *SIFT, *option, *used, *out]
+    code, _, err = run(quiet, capfd)
     assert code == 0 and err == ""
 
 
