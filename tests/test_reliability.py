@@ -166,12 +166,19 @@ def test_1_ctrl_c_in_a_command_exits_130_with_one_line(tmp_path, capfd, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png"]
 
 
-def test_1_sigint_to_servo_sim_exits_130_and_keeps_runs(tmp_path):
+@pytest.mark.parametrize(
+    "sig, code, word, workers",
+    [(signal.SIGINT, 130, "interrupted", 1), (signal.SIGTERM, 143, "terminated", 2)],
+    ids=["sigint", "sigterm-workers"],
+)
+def test_1_signal_to_servo_sim_exits_with_one_line_and_keeps_runs(
+    tmp_path, sig, code, word, workers
+):
     out = tmp_path / "s"
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "vitvs_cli", "servo-sim", "--method", "pbvs", "--poses", "200"]
     cmd += ["--protocol", "strict", "--max-iterations", "40", "--record", "none"]
-    cmd += ["--no-progress", "-o", str(out)]
+    cmd += ["--no-progress", "--workers", str(workers), "-o", str(out)]
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     log = out / "runs.jsonl"
     try:
@@ -185,13 +192,13 @@ def test_1_sigint_to_servo_sim_exits_130_and_keeps_runs(tmp_path):
             except subprocess.TimeoutExpired:
                 pass
         assert p.poll() is None, p.communicate()
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)  # to the main process only: it must stop its workers itself
         _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode == 130, err
-    assert "interrupted" in one_line(err.decode())
+    assert p.returncode == code, err
+    assert word in one_line(err.decode())  # one line: no worker's traceback either
     recs = [json.loads(s) for s in log.read_text().splitlines()]
     assert recs and [r["run"] for r in recs] == list(range(len(recs)))
 

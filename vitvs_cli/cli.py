@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 import time
 import warnings
@@ -875,7 +876,19 @@ def _invoke(argv: list[str] | None) -> None:
         cmd.invoke(ctx)
 
 
-def _interrupted() -> None:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch scheduler's time limit, `kill`): unwinds like Ctrl-C, so a worker pool
+    is stopped and every finished run kept, but exits 143."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated
+
+
+def _interrupted(e: BaseException | None = None) -> None:
+    if isinstance(e, Terminated):
+        print("vitvs: terminated (finished work is kept)", file=sys.stderr)
+        sys.exit(143)
     print("vitvs: interrupted (finished work is kept)", file=sys.stderr)
     sys.exit(130)
 
@@ -884,16 +897,20 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the app and turns every expected error into one line and an exit code.
 
     0 done; 1 runtime error; 2 usage error (bad options, input or output files); 130 Ctrl-C
-    (SIGINT): one line, and what was finished is kept (each output is written atomically;
-    run directories keep every finished run).
+    (SIGINT), 143 SIGTERM: one line, and what was finished is kept (each output is written
+    atomically; run directories keep every finished run).
     """
     warnings.showwarning = _show_warning
+    try:
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = None
     try:
         _invoke(argv)
     except typer.Exit as e:
         sys.exit(e.exit_code)
-    except typer.Abort:
-        _interrupted()
+    except typer.Abort as e:
+        _interrupted(e.__cause__)
     except typer.TyperException as e:  # click's usage errors (typer vendors click)
         if type(e).__name__ == "NoArgsIsHelpError":  # bare `vitvs`: show the help
             print(e.format_message())
@@ -906,14 +923,16 @@ def main(argv: list[str] | None = None) -> None:
     except VitvsError as e:
         print(f"vitvs: error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)
-    except KeyboardInterrupt:
-        _interrupted()
+    except KeyboardInterrupt as e:
+        _interrupted(e)
     except OSError as e:  # an output path that cannot be written (exists as a folder, no access)
         where = f"{e.filename}: " if e.filename else ""
         print(f"vitvs: error: {where}{e.strerror or e}", file=sys.stderr)
         sys.exit(2)
     finally:
         warnings.showwarning = _default_showwarning
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     sys.exit(0)
 
 
