@@ -11,6 +11,7 @@ more --trials or --instances only run the new ones), then prints, per mask mode,
 II-shaped success table, the wall time of each process and, per task, the median time per
 iteration of each
 stage: render (pybullet camera), features (preprocess + backbone + binning), matching,
+refine (with --refine: the refine mode's stage, not in matching),
 control (IBVS), physics (joint velocities + simulation for one control period). Results are
 labelled with the backbone that produced them: dense-sift is the offline stand-in, not DINOv2.
 """
@@ -25,17 +26,20 @@ import time
 from pathlib import Path
 
 from vitvs_cli.sim.grasp.run import format_table, read_trials
-from vitvs_cli.sim.grasp.trial import STAGES
+from vitvs_cli.sim.grasp.trial import REFINE_STAGE, STAGES
 
 
 def stage_table(records: list[dict]) -> str:
-    rows = [f"{'task':6s} {'trials':>6s} " + " ".join(f"{s:>10s}" for s in STAGES) + "  (ms/it)"]
+    refined = any(REFINE_STAGE in r["time_per_iteration_ms"] for r in records)
+    stages = STAGES + (REFINE_STAGE,) if refined else STAGES  # refine: part of the controller
+    rows = [f"{'task':6s} {'trials':>6s} " + " ".join(f"{s:>10s}" for s in stages) + "  (ms/it)"]
     for task in ("grasp", "box"):
         rs = [r for r in records if r["task"] == task and r["iterations"] > 0]
         if not rs:
             continue
-        med = {s: statistics.median(r["time_per_iteration_ms"][s] for r in rs) for s in STAGES}
-        rows.append(f"{task:6s} {len(rs):6d} " + " ".join(f"{med[s]:10.1f}" for s in STAGES))
+        ms = [r["time_per_iteration_ms"] for r in rs]
+        med = {s: statistics.median(m.get(s, 0.0) for m in ms) for s in stages}
+        rows.append(f"{task:6s} {len(rs):6d} " + " ".join(f"{med[s]:10.1f}" for s in stages))
     return "\n".join(rows)
 
 

@@ -356,6 +356,23 @@ def repro(tmp_path_factory):
     return res
 
 
+def test_refine_stage_time_is_kept_per_iteration(repro):
+    """--refine local: the controller's refine stage is a stage of the trial's timings (it is
+    not in "matching"); the paper's method has no such stage."""
+    recipe = _short_recipe()
+    cfg = GraspConfig.for_scene(recipe, backbone="dense-sift", renderer="tiny", refine="local")
+    scene = recipe.with_trials(1).select(instances=["mug"])
+    session = Session(scene, cfg)
+    try:
+        r = run_trial(session, TrialSpec(0, "mug", "mug", 0)).record
+    finally:
+        session.world.close()
+    ms = r["time_per_iteration_ms"]
+    assert ms["refine"] > 0.0 and r["refine"]["steps"].get("refined", 0) > 0, r["refine"]
+    coarse = _mug(repro["alone"][0])["time_per_iteration_ms"]
+    assert "refine" not in coarse and set(coarse) == set(ms) - {"refine"}
+
+
 def _mug(batch) -> dict:
     (r,) = [r for r in batch.records if r["instance"] == "mug"]
     return r

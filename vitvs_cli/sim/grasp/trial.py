@@ -84,6 +84,8 @@ __all__ = [
 ]
 
 STAGES = ("render", "features", "matching", "control", "physics", "recording")
+#: The stage a refine mode adds to STAGES (time_per_iteration_ms has it only with one).
+REFINE_STAGE = "refine"
 #: Repeats per instance that trial ids leave room for (trial_id).
 MAX_REPEATS = 1000
 #: The servo is stopped as diverging when its feature error stays above this factor times its
@@ -409,6 +411,8 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         timing["render"] += t1 - t0
         for k in ("features", "matching", "control"):
             timing[k] += st[k]
+        if "refine" in st:  # a refine mode's stage (taken out of "matching" by the controller)
+            timing[REFINE_STAGE] = timing.get(REFINE_STAGE, 0.0) + st["refine"]
         timing["recording"] += t3 - t2
         timing["physics"] += t4 - t3
         poses.append(robot.camera_pose())
