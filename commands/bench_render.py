@@ -22,9 +22,10 @@ import cv2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
+from vitvs_cli.io import read_image
 from vitvs_cli.sim.poses import benchmark_poses
 from vitvs_cli.sim.poster import TEXTURE_FILTERS, PosterRenderer
-from vitvs_cli.sim.scene import load_scene, read_rgb
+from vitvs_cli.sim.scene import load_scene
 
 
 def main() -> None:
@@ -38,7 +39,7 @@ def main() -> None:
     if args.threads is not None:
         cv2.setNumThreads(args.threads)
     scene = load_scene()
-    texture = None if args.poster is None else read_rgb(args.poster)
+    texture = None if args.poster is None else read_image(args.poster)
     filters = TEXTURE_FILTERS if args.filter == "both" else (args.filter,)
     for f in filters:
         renderer = PosterRenderer(scene, texture, texture_filter=f)

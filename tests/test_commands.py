@@ -1,0 +1,41 @@
+"""The scripts in commands/ (benchmarks and experiments, run by hand, not by the tests) still
+import what they name from vitvs_cli: a rename in the library must not leave one broken."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+_SCRIPTS = sorted((Path(__file__).resolve().parents[1] / "commands").glob("*.py"))
+
+
+def _library_imports(path: Path) -> list[tuple[str, str | None]]:
+    """(module, name) for every `from vitvs_cli... import name` and (module, None) for every
+    `import vitvs_cli...` in the script, at any depth (imports inside functions count)."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("vitvs_cli"):
+            out += [(node.module, a.name) for a in node.names]
+        elif isinstance(node, ast.Import):
+            out += [(a.name, None) for a in node.names if a.name.startswith("vitvs_cli")]
+    return out
+
+
+def test_there_are_scripts_that_use_the_library():
+    assert sum(bool(_library_imports(p)) for p in _SCRIPTS) >= 5
+
+
+@pytest.mark.parametrize("path", _SCRIPTS, ids=lambda p: p.name)
+def test_every_name_a_script_imports_from_the_library_exists(path):
+    missing = []
+    for module, name in _library_imports(path):
+        mod = importlib.import_module(module)
+        if name is not None and name != "*" and not hasattr(mod, name):
+            try:  # a submodule imported by name
+                importlib.import_module(f"{module}.{name}")
+            except ModuleNotFoundError:
+                missing.append(f"{module}.{name}")
+    assert not missing, f"{path.name} imports what vitvs_cli no longer has: {missing}"
