@@ -55,6 +55,7 @@ import numpy as np
 from vitvs_cli.features import DenseExtractor
 from vitvs_cli.features.dense_sift import DenseSiftBackbone
 from vitvs_cli.features.sparse import FEATURE_PRESETS, SparseMatcher
+from vitvs_cli.geometry import closest_roll_deg, wrap_deg
 from vitvs_cli.rotation import (
     SCORES,
     DenseCandidates,
@@ -72,17 +73,6 @@ from vitvs_cli.sim.servo_run import RolledViews
 WAYS = ("image", "roll")
 #: The offset servo-sim adds to its seed for the per-run perturbation seeds (--protocol strict).
 PERTURB_SEED_OFFSET = 1_000_003
-
-
-def wrap_deg(a: float) -> float:
-    """a in [-180, 180)."""
-    return (a + 180.0) % 360.0 - 180.0
-
-
-def true_roll_deg(T_world_cam: np.ndarray, T_world_goal: np.ndarray) -> float:
-    """The roll about the camera's +z that leaves the smallest rotation to the goal."""
-    R = T_world_cam[:3, :3].T @ T_world_goal[:3, :3]
-    return math.degrees(math.atan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1]))
 
 
 def is_wrong(angle_deg: float, true_deg: float) -> bool:
@@ -225,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
     size = scene.intrinsics.size
     keep = {"default": None, "keep": True, "swap": False}[args.quarter_turns]
 
-    truth = [true_roll_deg(T, T_goal) for T in poses]
+    truth = [closest_roll_deg(T, T_goal) for T in poses]
     img = [image_roll_deg(renderer, T, T_goal, size, texture.shape[:2]) for T in poses]
     disagree = sum(
         1

@@ -38,10 +38,6 @@ from vitvs_cli.sim.grasp.trial import Session, ideal_roll_deg, object_mask, tria
 from vitvs_cli.sim.grasp.world import draw_setup
 
 
-def wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
-
-
 def wrong(angle: float, ideal: float, symmetry: int = 1) -> bool:
     """Not the nearest turn to `ideal`; with symmetry n >= 2, modulo 360/n; 0: never."""
     if symmetry == 0:

@@ -1,4 +1,4 @@
-"""commands/bench_rotation.py: the true roll, the wrong-turn test, and both ways of deciding."""
+"""commands/bench_rotation.py: the wrong-turn test, and both ways of deciding."""
 
 from __future__ import annotations
 
@@ -6,11 +6,10 @@ import importlib.util
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from vitvs_cli.features.sparse import SparseMatcher
-from vitvs_cli.geometry import make_T, roll
+from vitvs_cli.geometry import closest_roll_deg, roll, wrap_deg
 from vitvs_cli.rotation import RotationConfig, SparseCandidates, compensate_rotation
 from vitvs_cli.sim.poster import PosterRenderer
 from vitvs_cli.sim.scene import SceneConfig
@@ -22,28 +21,11 @@ bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench)
 
 
-def _tilt(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    R = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    return make_T(R, np.zeros(3))
-
-
-@pytest.mark.parametrize("a", [0.0, 37.0, 90.0, -120.0, 179.0])
-def test_true_roll_undoes_a_roll(a):
-    T_goal = SceneConfig().T_world_desired
-    # a camera rolled by -a from the goal needs the roll +a back
-    assert bench.true_roll_deg(T_goal @ roll(-a), T_goal) == pytest.approx(a, abs=1e-9)
-    # a tilt about the camera's x axis does not change the roll it needs
-    T = T_goal @ _tilt(12.0) @ roll(-a)
-    assert bench.true_roll_deg(T, T_goal) == pytest.approx(a, abs=0.5)
-
-
 def test_wrong_turn_is_more_than_45_degrees_off_with_wrap():
     assert not bench.is_wrong(90.0, 50.0)
     assert bench.is_wrong(90.0, 44.0)
     assert not bench.is_wrong(180.0, -170.0)  # 10 degrees apart across the wrap
     assert bench.is_wrong(0.0, -135.0)
-    assert bench.wrap_deg(270.0) == -90.0
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +42,7 @@ def orb_candidates():
 def test_both_ways_find_a_quarter_turn_with_the_geometric_score(orb_candidates, true_roll):
     renderer, T_goal, inner = orb_candidates
     T = T_goal @ roll(-true_roll - 10.0)  # 10 degrees past the quarter turn
-    truth = bench.true_roll_deg(T, T_goal)
+    truth = closest_roll_deg(T, T_goal)
     cfg = RotationConfig(score="geometric")
     rolled = bench.CachedMatcher(RolledViews(inner, renderer, True), by_size=False)
     by_roll = compensate_rotation(rolled, T, config=cfg)
@@ -69,7 +51,7 @@ def test_both_ways_find_a_quarter_turn_with_the_geometric_score(orb_candidates, 
     for res in (by_roll, by_image):
         assert res.decided
         assert not bench.is_wrong(res.angle_deg, truth)
-        assert bench.wrap_deg(res.angle_deg - true_roll) == pytest.approx(0.0, abs=1e-9)
+        assert wrap_deg(res.angle_deg - true_roll) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_roll_cache_ignores_the_quarter_turn_size(orb_candidates):

@@ -6,13 +6,16 @@ from scipy.spatial.transform import Rotation
 from vitvs_cli.errors import ShapeError
 from vitvs_cli.geometry import (
     apply_camera_twist,
+    closest_roll_deg,
     interpolate,
     invert,
     make_T,
     pose_error,
+    roll,
     rotation_angle,
     se3_exp,
     se3_log,
+    wrap_deg,
 )
 
 
@@ -194,3 +197,27 @@ def test_roll_turns_about_the_optical_axis():
     np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-15)
     np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], atol=1e-15)
     np.testing.assert_allclose(roll(30.0) @ roll(-30.0), np.eye(4), atol=1e-15)
+
+
+def _tilt(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    R = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    return make_T(R, np.zeros(3))
+
+
+@pytest.mark.parametrize("a", [0.0, 37.0, 90.0, -120.0, 179.0])
+def test_closest_roll_undoes_a_roll(a):
+    T_goal = make_T(
+        Rotation.from_euler("xyz", [180.0, 0.0, 30.0], degrees=True).as_matrix(), [0.1, 0.2, 0.6]
+    )
+    # a camera rolled by -a from the goal needs the roll +a back
+    assert closest_roll_deg(T_goal @ roll(-a), T_goal) == pytest.approx(a, abs=1e-9)
+    # a tilt about the camera's x axis does not change the roll it needs
+    T = T_goal @ _tilt(12.0) @ roll(-a)
+    assert closest_roll_deg(T, T_goal) == pytest.approx(a, abs=0.5)
+
+
+def test_wrap_deg_is_half_open():
+    assert wrap_deg(270.0) == -90.0
+    assert wrap_deg(180.0) == -180.0 and wrap_deg(-180.0) == -180.0
+    assert wrap_deg(-450.0) == -90.0 and wrap_deg(45.5) == 45.5

@@ -197,8 +197,9 @@ def test_bad_recheck_options_give_one_line_errors(argv, needle, tmp_path, capfd,
 
 # servo-sim --------------------------------------------------------------------------------
 def test_servo_sim_recheck_rolls_back_a_wrong_quarter_turn():
+    from vitvs_cli.geometry import closest_roll_deg
     from vitvs_cli.sim.scene import load_scene
-    from vitvs_cli.sim.servo_run import World, roll, run_one, true_roll_deg
+    from vitvs_cli.sim.servo_run import World, roll, run_one
 
     # Start rolled by -90 deg and force the initial decision to "no roll": dense-SIFT cannot
     # match across the quarter turn, the error stops falling, and the re-check must find the
@@ -229,8 +230,8 @@ def test_servo_sim_recheck_rolls_back_a_wrong_quarter_turn():
     # the pose after that iteration is the rolled one; afterwards the roll is all but gone
     it = ev["iteration"]
     poses = out.arrays["poses"]  # start, rolled start (here: not rolled), then per step
-    assert abs(true_roll_deg(poses[it + 1], world.T_goal)) < 5.0
-    assert abs(true_roll_deg(poses[it], world.T_goal)) > 60.0
+    assert abs(closest_roll_deg(poses[it + 1], world.T_goal)) < 5.0
+    assert abs(closest_roll_deg(poses[it], world.T_goal)) > 60.0
     assert r["end_error_deg"] < 0.2 * r["initial_error_deg"], r  # and the servo goes on
     json.dumps(r["rotation"], allow_nan=False)  # a JSON-safe record
 

@@ -90,6 +90,10 @@ def test_vitvs_dense_sift_with_rotation_compensation():
     r = res.record
     assert r["rotation"]["angle_deg"] == 90.0, r["rotation"]
     assert set(r["rotation"]["scores"]) == {"0", "90", "180", "-90"}
+    # the record says what the right turn was (the roll that undoes the start's) and how far
+    # the chosen one is from it
+    assert r["rotation"]["ideal_deg"] == pytest.approx(90.0, abs=1e-6)
+    assert r["rotation"]["error_deg"] == pytest.approx(0.0, abs=1e-6)
     # the start pose plus the rolled pose, then one pose per iteration
     assert res.arrays["poses"].shape[0] == r["iterations"] + 2
     # Patch-level matches limit the precision of dense-SIFT (half a patch is about 1.7 cm at
@@ -130,6 +134,18 @@ def test_metrics_known_values():
     assert s["convergence_rate"] == pytest.approx(2 / 3)
     assert s["end_error_mm"] == pytest.approx((2.0, 1.0))
     assert s["stop_reasons"] == {"settled": 2, "diverged": 1}
+
+
+def test_wrong_turns_counts_chosen_turns_off_the_nearest_quarter_turn():
+    from vitvs_cli.summary import wrong_turns
+
+    def rec(error_deg, converged):
+        rot = None if error_deg is None else {"angle_deg": 90.0, "error_deg": error_deg}
+        return {"converged": converged, "rotation": rot}
+
+    assert wrong_turns([rec(None, True)]) is None  # no rotation compensation: nothing to judge
+    recs = [rec(3.0, True), rec(44.9, False), rec(45.1, False), rec(178.0, True), rec(None, True)]
+    assert wrong_turns(recs) == (2, 4, 1)
 
 
 def test_cli_resume_shards_and_outputs(tmp_path, capsys):

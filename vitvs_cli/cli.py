@@ -589,9 +589,9 @@ def servo_sim(
     progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
 ) -> None:
     """The planar-poster servoing benchmark of the paper: one run per initial pose."""
-    from .sim.metrics import format_table, summarize
     from .sim.scene import DEFAULT_SCENE_FILE, load_scene
     from .sim.servo_run import run_benchmark
+    from .summary import format_table, summarize, wrong_turns
 
     sc = load_scene(scene if scene is not None else DEFAULT_SCENE_FILE)
     if poster is not None:
@@ -648,6 +648,13 @@ def servo_sim(
     if skipped:
         typer.echo(f"skipped {skipped} run(s) already in {out} (--overwrite to redo)")
     typer.echo(format_table({cfg.label: summarize(records)}))
+    turns = wrong_turns(records)
+    if turns is not None:
+        w, n, c = turns
+        typer.echo(
+            f"rotation compensation: not the nearest quarter turn to the true roll in {w} of {n}"
+            f" runs ({c} of those converged)"
+        )
     typer.echo(f"wrote {out}")
 
 

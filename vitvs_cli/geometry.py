@@ -64,6 +64,20 @@ def roll(angle_deg: float) -> np.ndarray:
     return make_T(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
 
 
+def wrap_deg(angle_deg: float) -> float:
+    """An angle in degrees wrapped to [-180, 180)."""
+    return (float(angle_deg) + 180.0) % 360.0 - 180.0
+
+
+def closest_roll_deg(T_world_cam: np.ndarray, T_world_goal: np.ndarray) -> float:  # noqa: N803
+    """The roll a about the camera's optical axis (T_world_cam @ roll(a)) that leaves the
+    smallest rotation to the goal: the twist about z of R = R_world_cam^T R_world_goal. For a
+    camera rolled away from the goal by b (T_world_goal @ roll(-b)) it is b."""
+    R = _check_T(T_world_cam, "closest_roll_deg: T_world_cam")[:3, :3].T
+    R = R @ _check_T(T_world_goal, "closest_roll_deg: T_world_goal")[:3, :3]
+    return float(np.degrees(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])))
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """T_b_a from T_a_b (4, 4), using R^T rather than a general matrix inverse."""
     T = _check_T(T, "invert: T")

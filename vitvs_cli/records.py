@@ -75,8 +75,11 @@ def rotation_record(result, **extra) -> dict:
 class ServoRunRecord(Record):
     """One servo-sim run (see vitvs_cli/sim/metrics.py for the metrics).
 
-    rotation: rotation_record() of rotation compensation, or None without it; with
-    --rotation-recheck its "rechecks" hold {mode, armed, events} (iteration, scores, roll).
+    rotation: rotation_record() of rotation compensation, or None without it: "how" (camera roll
+    or image rotation), "ideal_deg" (geometry.closest_roll_deg of the start pose: the roll that
+    best undoes it) and "error_deg" (|chosen - ideal| wrapped; over 45: not the nearest quarter
+    turn), then the result; with --rotation-recheck its "rechecks" hold {mode, armed, events}
+    (iteration, scores, roll).
     perturb_seed / perturb_texture: the per-run seed (--protocol strict) or the authors' 1-based
     texture number (--protocol authors) of a perturbed run; perturb_wrapped_fraction: the share
     of the texture's texels that the 8-bit cast wrapped (or clipped). None when unperturbed.

@@ -6,6 +6,8 @@ vitvs_cli.records describes them); nothing here imports `sim` or `report`.
 
 summarize / format_table (Table I): convergence rate over all runs; end error, APE, length ratio
 and iterations as mean +- population std over the converged runs (NaN where no value is finite).
+wrong_turns: how often rotation compensation chose a turn other than the nearest quarter turn
+to the true roll (servo-sim records know it).
 table2 (Table II): grasp-sim trial successes per instance and category, failure reasons, box
 lifting; printed by grasp-sim at the end of a run and written by `report`.
 """
@@ -53,6 +55,20 @@ def summarize(records: list[dict]) -> dict:
         reasons[r["stop_reason"]] = reasons.get(r["stop_reason"], 0) + 1
     out["stop_reasons"] = reasons
     return out
+
+
+#: a chosen roll further than this from the true one is not the nearest quarter turn
+WRONG_TURN_DEG = 45.0
+
+
+def wrong_turns(records: list[dict]) -> tuple[int, int, int] | None:
+    """(wrong, judged, converged of the wrong) over the servo-sim records whose rotation
+    compensation knows the true roll (`rotation.error_deg`); None when no record does."""
+    judged = [r for r in records if (r.get("rotation") or {}).get("error_deg") is not None]
+    if not judged:
+        return None
+    wrong = [r for r in judged if r["rotation"]["error_deg"] > WRONG_TURN_DEG]
+    return len(wrong), len(judged), sum(bool(r.get("converged")) for r in wrong)
 
 
 def format_table(groups: dict[str, dict]) -> str:

@@ -40,7 +40,7 @@ from .. import __version__
 from ..config import ServoConfig
 from ..controllers import Observation
 from ..errors import ConfigError
-from ..geometry import apply_camera_twist, pose_error, roll
+from ..geometry import apply_camera_twist, closest_roll_deg, pose_error, roll, wrap_deg
 from ..ibvs import EmaFilter, clamp_twist
 from ..records import ServoRunRecord, rotation_record
 from ..refine import RefineTally
@@ -210,13 +210,6 @@ class RolledViews:
         return out
 
 
-def true_roll_deg(T_world_cam: np.ndarray, T_world_goal: np.ndarray) -> float:
-    """The roll about the camera's +z (T_world_cam @ roll(a)) that leaves the smallest rotation
-    to the goal: the twist about z of R = R_world_cam^T R_world_goal."""
-    R = T_world_cam[:3, :3].T @ T_world_goal[:3, :3]
-    return float(np.degrees(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])))
-
-
 def compensate_by_roll(world: World, renderer: PosterRenderer, T: np.ndarray, seed: int):
     """Rotation compensation as the authors run it (vitvs_v2.py find_and_set_best_pose): roll
     the camera T by each candidate angle about its optical axis, render that view, and score
@@ -278,7 +271,15 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     if cfg.compensates_rotation:
         t0 = time.perf_counter()
         res = decide_rotation(T)
-        rotation = rotation_record(res, how="camera roll" if authors else "image rotation")
+        # the simulator knows the truth: the roll that best undoes the start's (ideal_deg) and
+        # how far the chosen turn is from it (error_deg > 45: not the nearest quarter turn)
+        ideal = closest_roll_deg(T, T_goal)
+        rotation = rotation_record(
+            res,
+            how="camera roll" if authors else "image rotation",
+            ideal_deg=ideal,
+            error_deg=abs(wrap_deg(res.angle_deg - ideal)),
+        )
         T = T @ roll(res.angle_deg)
         rotation_s = time.perf_counter() - t0
         if cfg.controller.recheck.enabled:
@@ -326,7 +327,7 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         if recheck is not None and recheck.due(errs):
             t0 = time.perf_counter()
             res = decide_rotation(T)
-            a = recheck.decide(res, errs, ideal_deg=true_roll_deg(T, T_goal))
+            a = recheck.decide(res, errs, ideal_deg=closest_roll_deg(T, T_goal))
             if a != 0.0:
                 T = T @ roll(a)
                 poses[-1] = T  # the pose after this iteration: rolled

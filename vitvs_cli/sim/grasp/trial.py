@@ -53,7 +53,7 @@ import numpy as np
 from ...config import MASK_MODES, GraspConfig
 from ...controllers import Observation
 from ...errors import ConfigError
-from ...geometry import invert, pose_error, roll
+from ...geometry import invert, pose_error, roll, wrap_deg
 from ...records import GraspTrialRecord, rotation_record
 from ...refine import RefineTally
 from ...runs import ItemResult, StopRule, item_seed
@@ -234,10 +234,6 @@ class Session:
 TrialResult = ItemResult
 
 
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
-
-
 def ideal_roll_deg(T_world_cam: np.ndarray, T_world_ideal: np.ndarray) -> float:
     """The roll about the optical axis that best aligns the camera with the ideal pose."""
     return roll_error_deg(T_world_cam, T_world_ideal)
@@ -287,7 +283,7 @@ def recheck_roll(world: World, ctrl, recheck, errs, mask_of, T_ideal, since_roll
     ideal = ideal_roll_deg(frame.T_world_cam, T_ideal)
     a = recheck.decide(res, errs, ideal_deg=ideal)
     ev = recheck.events[-1]
-    ev["error_deg"] = abs(_wrap_deg(a - ideal))  # of the roll made (0: none)
+    ev["error_deg"] = abs(wrap_deg(a - ideal))  # of the roll made (0: none)
     if a != 0.0:
         ev["executed_deg"], ev["reached"] = roll_camera(world, a)
         since_roll = len(errs)
@@ -370,7 +366,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         frame = world.render()
         res = ctrl.compensate_rotation(frame.rgb, mask_of(frame))
         ideal = ideal_roll_deg(T_start, T_ideal)
-        error = abs(_wrap_deg(res.angle_deg - ideal))
+        error = abs(wrap_deg(res.angle_deg - ideal))
         rotation = rotation_record(res, ideal_deg=ideal, error_deg=error)
         rotation["seconds"] = time.perf_counter() - t0
         if res.angle_deg != 0.0:
