@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The classical rows of the paper's Table I on a real photo poster, perturbed in both modes,
-# plus the offline vitvs (dense-sift) rows with and without rotation compensation.
+# plus the offline vitvs (dense-sift) rows, the paper's method, with and without rotation
+# compensation.
 #
 #   POSTER=photo.png OUT=runs/photo WORKERS=2 bash commands/photo_rows.sh
 #
@@ -44,6 +45,7 @@ ROWS=${ROWS:-all}
   run "$m-clipped" "$n" --method "$m" --perturb clipped
 done
 [ "$ROWS" = classical ] && exit 0
-run vitvs-dense-sift "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift
+# the paper's method (--refine none); the default would refine with local
+run vitvs-dense-sift "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift --refine none
 run vitvs-dense-sift-norot "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift \
-  --no-rotation-compensation
+  --refine none --no-rotation-compensation

@@ -3,7 +3,8 @@
 #   [POSES=500] [WORKERS=1] [OUT=runs/table1] [PERTURB=authors] [WEIGHTS=FILE|DIR] [VITVS=vitvs] \
 #     [PROTOCOL=authors|strict] [FILTER=bilinear|mipmap] bash commands/table1.sh [servo-sim options]
 # Methods: pbvs (the ideal reference; unperturbed only: it does not look at the poster), dvs,
-# sift, orb, akaze, and vitvs (DINOv2 ViT-S/14) when its weights are there: $WEIGHTS, or the
+# sift, orb, akaze, and vitvs (DINOv2 ViT-S/14, the paper's method: --refine none) when its
+# weights are there: $WEIGHTS, or the
 # torch hub cache (`vitvs weights where`). Without them the vitvs rows are skipped, saying so;
 # nothing is downloaded. Each configuration gets its own run directory
 # $OUT/<method>-<unperturbed|perturbed-MODE>-<protocol>-<filter>;
@@ -48,7 +49,7 @@ for m in $methods; do
     opts=(--method "$m" --poses "$POSES" --workers "$WORKERS" --no-progress -o "$dir")
     opts+=(--protocol "$PROTOCOL" --texture-filter "$FILTER")
     [ "$p" != none ] && opts+=(--perturb "$p")
-    [ "$m" = vitvs ] && opts+=("${vitvs_opts[@]}")
+    [ "$m" = vitvs ] && opts+=(--refine none "${vitvs_opts[@]}")  # the paper's method
     echo "table1: $m $cond -> $dir"
     if ! "$VITVS" servo-sim "${opts[@]}" "$@"; then
       echo "table1: servo-sim $m $cond failed; continuing with the others" >&2

@@ -69,13 +69,14 @@ def test_match_builtin_pair_writes_every_output(tmp_path, capsys):
         capsys,
     )
     assert code == 0, err
-    assert "within one patch" in out
+    assert "within one patch" in out and "refine local:" in out  # the default mode
     z = np.load(o)
-    assert z["desired_px"].shape == (24, 2) and z["similarity"].shape == (24,)
+    n = len(z["desired_px"])  # the refined pairs: of the 24 coarse ones, those that pass
+    assert 4 <= n <= 24 and z["desired_px"].shape == (n, 2) and z["similarity"].shape == (n,)
     cfg = json.loads(str(z["config"]))
     assert cfg["config"]["controller"]["backbone"] == "dense-sift"
     doc = json.loads((tmp_path / "m.json").read_text())
-    assert len(doc["current_px"]) == 24
+    assert len(doc["current_px"]) == n and doc["refine"]["mode"] == "local"
     assert cv2.imread(str(tmp_path / "m.png")).shape[1] == 1280
     ents = read_entities(tmp_path / "m.rrd")
     for e in ("/match/desired/image", "/match/current/points", "/match/pair/lines"):
@@ -103,7 +104,7 @@ def test_match_with_depth_writes_twist(files, capsys):
     assert code == 0, err
     z = np.load(o)
     assert z["twist"].shape == (6,) and np.any(z["twist"] != 0)
-    assert z["error"].shape == (48,)
+    assert z["error"].shape == (2 * len(z["desired_px"]),)
 
 
 def test_rotate_writes_json_and_rrd(files, capsys):

@@ -6,7 +6,7 @@ from vitvs_cli.controllers import ViTVS, ViTVSConfig
 from vitvs_cli.errors import ConfigError, ShapeError
 from vitvs_cli.rotation import rotate_image
 
-CFG = ViTVSConfig(backbone="dense-sift")
+CFG = ViTVSConfig(backbone="dense-sift", refine="none")  # the paper's coarse pairs
 
 
 def test_step_returns_twist_and_diagnostics(pair, cam):
@@ -191,7 +191,9 @@ def test_refined_step_reports_status_coarse_pairs_and_stage_times(pair, cam):
     coarse = ViTVS(d, cam, CFG).step(c, depth)
     assert coarse.refine_status == "off" and coarse.coarse is coarse.correspondences
     assert not any(k.startswith("refine") for k in coarse.timings)
-    out = ViTVS(d, cam, CFG.replace(refine="local")).step(c, depth)
+    default = ViTVSConfig(backbone="dense-sift")  # refines with local unless told
+    assert default.refine is None and default.refine_mode == "local"
+    out = ViTVS(d, cam, default).step(c, depth)
     assert out.ok and out.refine_status == "refined"
     # the same coarse draw (same seed), then refined: much closer to the true positions
     np.testing.assert_array_equal(out.coarse.current_px, coarse.correspondences.current_px)

@@ -2,6 +2,7 @@
 
 tests/data/golden/<case>.jsonl holds the records that servo-sim and grasp-sim wrote for a few
 short runs per method (servo-sim under --protocol strict, plus two --protocol authors cases;
+dense-sift with the paper's method, --refine none, and once with the default --refine local;
 timings and other machine-dependent keys dropped). The test re-runs each case through the CLI
 and compares the records. Every key, string, integer, flag and list length must be equal.
 Floats depend on the machine: the last bits move between CPUs and library builds (the SIMD
@@ -43,12 +44,15 @@ _SERVO = [
 #: --protocol authors: no stop before iteration 300, so one pose each at the 300 limit.
 _AUTHORS = ["servo-sim", "--protocol", "authors", "--poses", "1", "--max-iterations", "300"]
 _AUTHORS += ["--record", "none"]
+#: The paper's method (--refine none) in the dense-sift cases; "_local": the default refine mode.
+_PAPER = ["--backbone", "dense-sift", "--refine", "none"]
 CASES: dict[str, list[str]] = {
     "servo_orb_authors": [*_AUTHORS, "--method", "orb"],
-    "servo_dense_sift_authors": [*_AUTHORS, "--backbone", "dense-sift"],
-    "servo_dense_sift": [*_SERVO, "--backbone", "dense-sift"],
-    "servo_dense_sift_perturbed": [*_SERVO, "--backbone", "dense-sift", "--perturb", "authors"],
-    "servo_dense_sift_no_rot": [*_SERVO, "--backbone", "dense-sift", "--no-rotation-compensation"],
+    "servo_dense_sift_authors": [*_AUTHORS, *_PAPER],
+    "servo_dense_sift": [*_SERVO, *_PAPER],
+    "servo_dense_sift_local": [*_SERVO, "--backbone", "dense-sift"],
+    "servo_dense_sift_perturbed": [*_SERVO, *_PAPER, "--perturb", "authors"],
+    "servo_dense_sift_no_rot": [*_SERVO, *_PAPER, "--no-rotation-compensation"],
     "servo_sift": [*_SERVO, "--method", "sift"],
     "servo_orb": [*_SERVO, "--method", "orb"],
     "servo_akaze": [*_SERVO, "--method", "akaze"],
@@ -56,8 +60,7 @@ CASES: dict[str, list[str]] = {
     "servo_pbvs": [*_SERVO, "--method", "pbvs"],
     "grasp_dense_sift": [
         "grasp-sim",
-        "--backbone",
-        "dense-sift",
+        *_PAPER,
         "--trials",
         "1",
         "--categories",

@@ -261,7 +261,8 @@ def _close_start(scene):
 
 def test_same_instance_grasp_with_dense_sift_converges_and_lifts():
     scene = _close_start(default_scene("grasp").select(instances=["car_red"]).with_trials(1))
-    session = Session(scene, GraspConfig.for_scene(scene, backbone="dense-sift", renderer="tiny"))
+    cfg = GraspConfig.for_scene(scene, backbone="dense-sift", renderer="tiny", refine="none")
+    session = Session(scene, cfg)  # the paper's method: the coarse pairs
     try:
         r = run_trial(session, TrialSpec(0, "car", "car_red", 0)).record
     finally:
@@ -278,7 +279,8 @@ def test_same_instance_grasp_with_dense_sift_converges_and_lifts():
 
 def test_box_lifting_with_a_base_offset():
     scene = default_scene("box").select(instances=["box"]).with_trials(1)
-    session = Session(scene, GraspConfig.for_scene(scene, backbone="dense-sift", renderer="tiny"))
+    cfg = GraspConfig.for_scene(scene, backbone="dense-sift", renderer="tiny", refine="none")
+    session = Session(scene, cfg)
     try:
         res = run_trial(session, TrialSpec(0, "box", "box", 0))
     finally:
@@ -357,20 +359,22 @@ def repro(tmp_path_factory):
 
 
 def test_refine_stage_time_is_kept_per_iteration(repro):
-    """--refine local: the controller's refine stage is a stage of the trial's timings (it is
-    not in "matching"); the paper's method has no such stage."""
+    """The default (--refine local): the controller's refine stage is a stage of the trial's
+    timings (it is not in "matching"); the paper's method (--refine none) has no such stage."""
     recipe = _short_recipe()
-    cfg = GraspConfig.for_scene(recipe, backbone="dense-sift", renderer="tiny", refine="local")
+    cfg = GraspConfig.for_scene(recipe, backbone="dense-sift", renderer="tiny", refine="none")
     scene = recipe.with_trials(1).select(instances=["mug"])
     session = Session(scene, cfg)
     try:
-        r = run_trial(session, TrialSpec(0, "mug", "mug", 0)).record
+        coarse = run_trial(session, TrialSpec(0, "mug", "mug", 0)).record
     finally:
         session.world.close()
+    r = _mug(repro["alone"][0])
+    assert r["refine"] is not None, r  # the default refines
     ms = r["time_per_iteration_ms"]
     assert ms["refine"] > 0.0 and r["refine"]["steps"].get("refined", 0) > 0, r["refine"]
-    coarse = _mug(repro["alone"][0])["time_per_iteration_ms"]
-    assert "refine" not in coarse and set(coarse) == set(ms) - {"refine"}
+    c = coarse["time_per_iteration_ms"]
+    assert "refine" not in c and set(c) == set(ms) - {"refine"} and coarse["refine"] is None
 
 
 def _mug(batch) -> dict:
@@ -533,11 +537,16 @@ def test_scene_refine_options_apply_only_with_a_refine_mode():
     scene = default_scene("grasp")
     assert scene.refine == {"local_method": "lk", "fine_ransac_px": 0.0}
     assert "refine" not in scene.to_dict()  # recorded as the controller's, where they apply
-    paper = GraspConfig.for_scene(scene, backbone="dense-sift")
+    paper = GraspConfig.for_scene(scene, backbone="dense-sift", refine="none")
     assert paper.controller.refine_options == {}
-    local = GraspConfig.for_scene(scene, backbone="dense-sift", refine="local")
-    rc = local.controller.refine_config
-    assert (rc.mode, rc.local_method, rc.fine_ransac_px) == ("local", "lk", 0.0)
+    for local in (
+        GraspConfig.for_scene(scene, backbone="dense-sift"),  # the default mode: local
+        GraspConfig.for_scene(scene, backbone="dense-sift", refine="local"),
+    ):
+        rc = local.controller.refine_config
+        assert (rc.mode, rc.local_method, rc.fine_ransac_px) == ("local", "lk", 0.0)
+    sparse = GraspConfig.for_scene(scene, backbone="orb")  # nothing to refine: no options
+    assert sparse.controller.refine == "none" and sparse.controller.refine_options == {}
     mine = GraspConfig.for_scene(
         scene, backbone="dense-sift", refine="local", refine_options={"local_method": "ncc"}
     )

@@ -140,9 +140,9 @@ def test_bad_recheck_options_are_config_errors(kw, needle):
 
 # configuration ------------------------------------------------------------------------------
 def test_the_recheck_shows_in_the_config_and_the_label_when_not_default():
-    base = ServoConfig(backbone="dense-sift")
+    base = ServoConfig(backbone="dense-sift", refine="none")
     assert base.controller.rotation_recheck == "off" and "recheck" not in base.label
-    on = ServoConfig(backbone="dense-sift", rotation_recheck="margin")
+    on = ServoConfig(backbone="dense-sift", refine="none", rotation_recheck="margin")
     assert on.to_dict()["rotation_recheck"] == "margin"
     assert on.to_dict()["rotation_recheck_window"] == ViTVSConfig.rotation_recheck_window
     assert on.label == base.label.replace(" unperturbed", " recheck margin unperturbed")

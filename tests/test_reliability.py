@@ -472,8 +472,8 @@ def test_9_weights_only_advice_is_not_passed_on(tmp_path):
             None,  # dense-sift never uses it: without the option, no warning
         ),
         (
-            ["--refine-option", "engage_below=2"],
-            "--refine-option is ignored without --refine MODE (the refine mode is none)",
+            ["--refine", "none", "--refine-option", "engage_below=2"],
+            "--refine-option is ignored with --refine none (nothing refines)",
             ["--refine", "local"],  # with a refine mode it is used: no warning
         ),
     ],

@@ -206,7 +206,8 @@ def test_configurations_are_never_averaged_but_seeds_and_copies_merge(tmp_path):
     make_run_dir(tmp_path / "seed1", s1, make_records(s1, ROWS[:3]))  # pooled: seed is a repeat
     make_run_dir(tmp_path / "copy", a08, make_records(a08))  # same runs again: counted once
     groups, notes = groups_of(tmp_path)
-    by = {g.label: g for g in groups}
+    by = {g.label.replace(" refine local", ""): g for g in groups}  # the default mode
+    assert all(" refine local " in g.label for g in groups)
     assert sorted(by) == [
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.5, beta=1)",
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.8, beta=1)",

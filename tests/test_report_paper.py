@@ -203,7 +203,7 @@ def test_row_facts_read_the_servo_then_the_scene_section_and_dash_what_is_missin
 
 
 def test_measured_perturbed_row_diff_against_quoted_end_error(tmp_path):
-    vit = ServoConfig(method="vitvs", backbone="dinov2_vits14", perturb="authors")
+    vit = ServoConfig(method="vitvs", backbone="dinov2_vits14", perturb="authors", refine="none")
     _dir_with(tmp_path, "v", vit)
     groups, _ = groups_of(tmp_path)
     t = table1_vs_paper(groups, {g.label: summarize(g.records) for g in groups})

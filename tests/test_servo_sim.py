@@ -329,7 +329,10 @@ def test_servo_config_nests_the_controller_config():
     from vitvs_cli.config import ViTVSConfig
 
     cfg = ServoConfig(method="vitvs", backbone="dense-sift", alpha=0.5, seed=3, protocol="strict")
-    assert cfg.controller == ViTVSConfig(backbone="dense-sift", alpha=0.5, seed=3)
+    assert cfg.controller == ViTVSConfig(backbone="dense-sift", alpha=0.5, seed=3).resolved()
+    assert cfg.controller.refine == "local"  # the default, spelled out for config.json
+    assert ServoConfig(method="orb").controller.refine == "none"  # nothing to refine
+    assert ServoConfig(method="pbvs").controller.refine == "none"
     assert cfg.seed == 3
     flat = cfg.to_dict()
     assert flat["alpha"] == 0.5 and "controller" not in flat

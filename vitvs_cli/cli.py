@@ -62,11 +62,13 @@ DesiredMask = Annotated[Path | None, typer.Option(help="foreground mask of the d
 CurrentMask = Annotated[Path | None, typer.Option(help="foreground mask of the current image")]
 Rrd = Annotated[Path | None, typer.Option("--rrd", help="write a Rerun recording (.rrd)")]
 Refine = Annotated[
-    str,
+    str | None,
     typer.Option(
         "--refine",
         metavar="MODE",
-        help="refine the dense pairs below the patch grid: none, subpatch, stride, local, guided",
+        help="refine the dense pairs below the patch grid: none (the paper's method), subpatch, "
+        "stride, local, guided  [default: local; none with a sparse --backbone/--method]",
+        show_default=False,
     ),
 ]
 RefineOption = Annotated[
@@ -168,7 +170,7 @@ def _refine_options(items: list[str] | None, mode: str) -> dict:
     out: dict = {}
     if items and mode == "none":
         warnings.warn(
-            "--refine-option is ignored without --refine MODE (the refine mode is none)",
+            "--refine-option is ignored with --refine none (nothing refines)",
             VitvsWarning,
             stacklevel=2,
         )
@@ -333,7 +335,7 @@ def match(
         "candidates": corr.candidates,
         "mean_similarity": corr.mean_similarity if len(corr) else None,
         "refine": {
-            "mode": cfg.refine,
+            "mode": cfg.refine_mode,
             "status": ref.status,
             "coarse_pairs": len(ref.coarse),
             "coarse_error_patches": _finite_or_none(ref.coarse_error),
@@ -379,8 +381,8 @@ def match(
     msg = f"{len(corr)} pairs ({corr.candidates} candidates)"
     if len(corr):
         msg += f", mean similarity {corr.mean_similarity:.3f}"
-    if cfg.refine != "none":
-        msg += f"; refine {cfg.refine}: {ref.status}"
+    if cfg.refine_mode != "none":
+        msg += f"; refine {cfg.refine_mode}: {ref.status}"
     if "ground_truth" in summary:
         g = summary["ground_truth"]
         msg += (

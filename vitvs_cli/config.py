@@ -32,6 +32,10 @@ INTERACTIONS = ("desired", "current", "mean")
 #: rotate/--angles bound: each candidate angle costs a rotated image, its features and (with
 #: --rrd) its recording; 360 = every degree.
 MAX_ROTATION_ANGLES = 360
+#: The refine mode of a dense backbone unless told (README, "Refinement below the patch grid":
+#: `local` won the 100-pose servo-sim comparison of every mode and the grasp-sim one; "none" is
+#: the paper's method).
+DEFAULT_REFINE = "local"
 
 
 class StrictConfig:
@@ -146,7 +150,9 @@ def _positive(x) -> bool:
 # The controller -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ViTVSConfig(StrictConfig):
-    """Everything that changes what the ViT-VS controller does. Defaults are the paper's."""
+    """Everything that changes what the ViT-VS controller does. Defaults are the paper's, but
+    for the refinement below the patch grid (`local` on a dense backbone; refine="none" is the
+    paper's method)."""
 
     config_name = "controller"
 
@@ -190,9 +196,11 @@ class ViTVSConfig(StrictConfig):
     rotation_recheck_drop: float = 0.05
     rotation_recheck_floor: float = 0.25
     rotation_recheck_max: int = 1
-    # Coarse-to-fine refinement (vitvs_cli/refine.py, issue 11): the mode, and any other
-    # RefineConfig option by name (e.g. {"engage_below": 2.0, "local_method": "lk"}).
-    refine: str = "none"
+    # Coarse-to-fine refinement (vitvs_cli/refine.py, issue 11): the mode (None: the default,
+    # DEFAULT_REFINE on a dense backbone and "none" on a sparse one; refine_mode says which;
+    # "none" is the paper's method), and any other RefineConfig option by name (e.g.
+    # {"engage_below": 2.0, "local_method": "lk"}).
+    refine: str | None = None
     refine_options: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -238,7 +246,7 @@ class ViTVSConfig(StrictConfig):
         if "mode" in self.refine_options:
             raise ConfigError("refine_options: give the mode as refine, not refine_options.mode")
         object.__setattr__(self, "refine_options", dict(self.refine_options))  # a private copy
-        if self.refine_config.mode != "none" and self.is_sparse:
+        if self.refine_config.mode != "none" and self.is_sparse:  # given, not the default
             raise ConfigError(
                 f"refine {self.refine!r} needs a dense backbone (DINOv2, dense-sift); the "
                 f"sparse baseline {self.backbone} has no patch grid to refine"
@@ -276,7 +284,16 @@ class ViTVSConfig(StrictConfig):
         """The refinement options (a refine.RefineConfig)."""
         from .refine import RefineConfig
 
-        return RefineConfig.from_dict({**self.refine_options, "mode": self.refine})
+        return RefineConfig.from_dict({**self.refine_options, "mode": self.refine_mode})
+
+    @property
+    def refine_mode(self) -> str:
+        """The refine mode that runs: `refine`, or for None the backbone's default."""
+        return self.refine if self.refine is not None else default_refine(self.backbone)
+
+    def resolved(self) -> Self:
+        """This configuration with the refine mode spelled out (for config.json)."""
+        return self if self.refine is not None else self.replace(refine=self.refine_mode)
 
     @property
     def match(self):
@@ -301,6 +318,12 @@ class ViTVSConfig(StrictConfig):
     @property
     def is_sparse(self) -> bool:
         return self.backbone in SPARSE_METHODS
+
+
+def default_refine(backbone: str) -> str:
+    """The refine mode a controller on `backbone` runs unless told: DEFAULT_REFINE on a dense
+    backbone, "none" on a sparse baseline (it has no patch grid to refine)."""
+    return "none" if backbone in SPARSE_METHODS else DEFAULT_REFINE
 
 
 def _check_authors_options(ema_start, features) -> None:
@@ -455,6 +478,10 @@ class ServoConfig(StrictConfig):
             fixed["backbone"] = self.method
         if any(getattr(self.controller, k) != v for k, v in fixed.items()):
             object.__setattr__(self, "controller", self.controller.replace(**fixed))
+        c = self.controller
+        if c.refine is None:  # the default: only the ViT-VS controller refines
+            c = c.replace(refine=c.refine_mode if self.method == "vitvs" else "none")
+        object.__setattr__(self, "controller", c)
         if self.perturb not in (None, "authors", "clipped"):
             raise ConfigError(f"--perturb must be authors or clipped, got {self.perturb!r}")
         if self.ape_reference is None:
@@ -528,8 +555,8 @@ class ServoConfig(StrictConfig):
                 s += f" rotation {c.rotation_score}"
             if self.rotation_compensation and c.rotation_recheck != ViTVSConfig.rotation_recheck:
                 s += f" recheck {c.rotation_recheck}{_recheck_suffix(c)}"
-            if c.refine != ViTVSConfig.refine:
-                s += f" refine {c.refine}"
+            if c.refine_mode != "none":  # the paper's method has no refine in its label
+                s += f" refine {c.refine_mode}"
         s += f" perturbed ({self.perturb})" if self.perturb else " unperturbed"
         ruler = ""
         if self.ape_reference != PROTOCOL_APE_REFERENCE[self.protocol]:
@@ -580,13 +607,15 @@ class GraspConfig(StrictConfig):
         if self.renderer not in ("auto", "egl", "tiny"):
             raise ConfigError(f"--renderer must be auto, egl or tiny, got {self.renderer!r}")
         _refuse_random_weights(self.controller.weights, "grasp-sim")
+        object.__setattr__(self, "controller", self.controller.resolved())
 
     @classmethod
     def for_scene(cls, scene, **options) -> GraspConfig:
         """The configuration with the controller options of a GraspScene's [features],
         [control] and [refine] sections, then `options` (flat, e.g. backbone="dense-sift",
         seed=1). The scene's [refine] options apply only with a refine mode other than none
-        (the paper's configuration stays as it was); refine_options override them key by key."""
+        (given, or the backbone's default; the paper's configuration stays as it was);
+        refine_options override them key by key."""
         f, c = scene.features, scene.control
         from_scene = {
             "input_size": f.input_size,
@@ -597,7 +626,10 @@ class GraspConfig(StrictConfig):
             "max_velocity": c.max_velocity,
         }
         refine = dict(options.pop("refine_options", None) or {})
-        if options.get("refine", "none") != "none":
+        mode = options.get("refine")
+        if mode is None:
+            mode = default_refine(options.get("backbone", ViTVSConfig.backbone))
+        if mode != "none":
             refine = {**scene.refine, **refine}
         return cls(**{**from_scene, **options, "refine_options": refine})
 

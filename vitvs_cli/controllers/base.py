@@ -11,7 +11,7 @@ loops never ask which method they hold.
 
 Every StepResult.timings has the keys TIMING_KEYS (seconds; features + matching + control is
 the step), and may break "features" down further (ViT-VS dense: preprocess, backbone,
-binning). ViT-VS with a refinement stage (ViTVSConfig.refine other than "none") adds "refine"
+binning). ViT-VS with a refinement stage (ViTVSConfig.refine_mode other than "none") adds "refine"
 (then features + matching + refine + control is the step) and its breakdown "refine_<stage>".
 """
 

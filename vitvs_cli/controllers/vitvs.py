@@ -8,10 +8,11 @@
 
 The desired view is described once. Each step draws its K pairs from a generator seeded by
 `config.seed`, so a run is reproducible; `reset()` clears the velocity filter and re-seeds.
-Dense backbones (DINOv2, dense-sift) use best-buddy matching, optionally refined below the patch
-grid (`config.refine`, vitvs_cli/refine.py); "sift", "orb" and "akaze" run the classical sparse
-baselines through the same control law. Rotation compensation scores the candidate angles with
-`config.rotation_score` through one loop for both kinds (rotation.compensate_rotation).
+Dense backbones (DINOv2, dense-sift) use best-buddy matching, refined below the patch grid by
+`config.refine_mode` (`local` unless told; "none" is the paper's method; vitvs_cli/refine.py);
+"sift", "orb" and "akaze" run the classical sparse baselines through the same control law.
+Rotation compensation scores the candidate angles with `config.rotation_score` through one loop
+for both kinds (rotation.compensate_rotation).
 ViTVS implements the Controller protocol of vitvs_cli/controllers/base.py.
 """
 
@@ -127,7 +128,7 @@ class ViTVS:
     def describe_config(self) -> dict:
         """The resolved configuration including the backbone's own description."""
         feat = self._sparse.config() if self.extractor is None else self.extractor.config()
-        return {"controller": self.config.to_dict(), "features": feat}
+        return {"controller": self.config.resolved().to_dict(), "features": feat}
 
     def reset(self, seed: int | None = None) -> None:
         """Clear the velocity filter and restart the random pair selection (from `seed`, or
@@ -221,7 +222,7 @@ class ViTVS:
         )
         t2 = time.perf_counter()
         timings = dict(self.extractor.timings) if self.extractor is not None else {}
-        if self.config.refine != "none":  # the paper's method keeps its keys
+        if self.config.refine_mode != "none":  # the paper's method keeps its keys
             timings.update(ref.timings)  # refine_<stage>: a breakdown of "refine"
             timings["refine"] = t_refine
         timings["features"] = t_features

@@ -290,7 +290,7 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     # authors take them after find_and_set_best_pose; strict: those of the sampled pose
     monitor = StopMonitor(sr, *pose_error(T if authors else T_start, T_goal))
     poses, twists, errs, npairs = [T_start, T] if rotation else [T_start], [], [], []
-    tally = RefineTally() if cfg.controller.refine != "none" else None
+    tally = RefineTally() if cfg.controller.refine_mode != "none" else None
     decision = None
     for it in range(sr.max_iterations):
         t0 = time.perf_counter()

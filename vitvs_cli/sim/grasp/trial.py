@@ -384,7 +384,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
     reason = "max_iterations"
     since_roll = 0  # the step count at the last re-check roll
     stop = StopRule(ctl.settle_velocity, ctl.settle_window, ctl.lost_window)
-    tally = RefineTally() if cfg.controller.refine != "none" else None
+    tally = RefineTally() if cfg.controller.refine_mode != "none" else None
     for it in range(ctl.max_iterations):
         t0 = time.perf_counter()
         frame = world.render()
