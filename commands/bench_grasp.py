@@ -11,7 +11,8 @@ more --trials or --instances only run the new ones), then prints, per mask mode,
 II-shaped success table, the wall time of each process and, per task, the median time per
 iteration of each
 stage: render (pybullet camera), features (preprocess + backbone + binning), matching,
-refine (with --refine: the refine mode's stage, not in matching),
+refine (with --refine MODE other than none, the paper's method and this script's default: the
+refine mode's stage, not in matching),
 control (IBVS), physics (joint velocities + simulation for one control period). Results are
 labelled with the backbone that produced them: dense-sift is the offline stand-in, not DINOv2.
 """
@@ -55,7 +56,9 @@ def main() -> None:
     ap.add_argument("--instances", default=None, help="grasp instances (default: all)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_grasp"))
     ap.add_argument("--tasks", default="grasp,box")
-    ap.add_argument("--refine", default="none", help="grasp-sim --refine MODE")
+    ap.add_argument(
+        "--refine", default="none", help="grasp-sim --refine MODE (default none: the paper's)"
+    )
     a = ap.parse_args()
     summary = []
     for mask in a.masks.split(","):
