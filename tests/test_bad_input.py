@@ -205,6 +205,12 @@ CASES = [
         2,
         "unknown option(s) bogus",
     ),
+    (
+        "servo-refine-option-typo",
+        ["servo-sim", *SIFT, "--refine", "local", "--refine-option", "lk_windw=9", "-o", "{w}/s"],
+        2,
+        "unknown option(s) lk_windw (did you mean lk_window?)",
+    ),
     # grasp-sim
     ("grasp-task", ["grasp-sim", "--task", "nope"], 2, "nope"),
     ("grasp-resolution", ["grasp-sim", "--resolution", "10x10"], 2, "resolution"),
@@ -268,3 +274,28 @@ def test_bad_input_is_one_line_and_leaves_nothing(
 def test_the_cases_cover_every_command():
     commands = {c[1][0] for c in CASES}
     assert commands == {"match", "rotate", "servo-sim", "grasp-sim", "report"}
+
+
+@pytest.mark.parametrize(
+    "unknown, known, prefix, message",
+    [
+        (
+            ["lk_windw"],
+            ["lk_window", "lk_levels"],
+            "",
+            "unknown option(s) lk_windw (did you mean lk_window?)",
+        ),
+        (
+            ["gian"],
+            ["gain", "period_s"],
+            "control.",
+            "unknown option(s) control.gian (did you mean control.gain?)",
+        ),
+        (["zzz"], ["b", "a"], "", "unknown option(s) zzz; known: a, b"),
+        (["zzz"], [str(i) for i in range(31)], "", "unknown option(s) zzz"),
+    ],
+)
+def test_unknown_names_suggest_the_close_name_or_list_the_known(unknown, known, prefix, message):
+    from vitvs_cli.errors import unknown_names
+
+    assert unknown_names("option", unknown, known, prefix=prefix) == message

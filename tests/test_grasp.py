@@ -179,10 +179,13 @@ def test_generated_instances_load_with_collision_shapes(tmp_path):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda s: s.replace("[physics]", "[physic]"), r"unknown section\(s\) physic"),
+        (
+            lambda s: s.replace("[physics]", "[physic]"),
+            r"unknown section\(s\) physic \(did you mean physics\?\)",
+        ),
         (
             lambda s: s.replace("gain = 0.6", "gain = 0.6\ngian = 1"),
-            r"unknown key\(s\) control.gian",
+            r"unknown key\(s\) control.gian \(did you mean control.gain\?\)",
         ),
         (lambda s: s.replace("gain = 0.6", 'gain = "fast"'), r"control.gain: expected a number"),
         (lambda s: s.replace("gain = 0.6", "gain = -1.0"), r"control.gain: must be > 0"),
@@ -200,7 +203,7 @@ def test_generated_instances_load_with_collision_shapes(tmp_path):
         (lambda s: s + "\n[[oops", r"not valid TOML"),
         (
             lambda s: s.replace('local_method = "lk"', 'local_method = "lk"\nlocal_methd = 1'),
-            r"unknown key\(s\) refine.local_methd",
+            r"unknown key\(s\) refine.local_methd \(did you mean refine.local_method\?\)",
         ),
         (
             lambda s: s.replace('local_method = "lk"', 'local_method = "sad"'),

@@ -263,7 +263,11 @@ def test_scene_file_equals_defaults():
 @pytest.mark.parametrize(
     "old, new, match",
     [
-        ("z_m = 0.01", "z_m = 0.01\ncolour = 3", r"unknown key\(s\) poster\.colour"),
+        (
+            "z_m = 0.01",
+            "z_m = 0.01\ncolour = 3",
+            r"unknown key\(s\) poster\.colour; known: poster\.background_grey, poster\.height_m",
+        ),
         ("[desired]", "[lights]\nn = 1\n[desired]", r"unknown section\(s\) lights"),
         ("width_m = 0.8", "width_m = '0.8'", r"poster\.width_m: expected a number"),
         ("background_grey = 128", "background_grey = 12.5", r"poster\.background_grey: expected"),

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, InputFileError
+from .errors import ConfigError, InputFileError, unknown_names
 
 _KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
@@ -77,7 +77,7 @@ class Intrinsics:
         if missing:
             raise ConfigError(f"{source}: missing key(s) {', '.join(missing)}")
         if unknown:
-            raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)}")
+            raise ConfigError(f"{source}: {unknown_names('key', unknown, _KEYS)}")
         try:
             for k in ("width", "height"):
                 if float(d[k]) != int(d[k]):

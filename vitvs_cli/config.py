@@ -21,7 +21,7 @@ from typing import ClassVar, Self
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, unknown_names
 
 #: servo-sim methods: the ViT-VS controller, three classical sparse baselines, photometric
 #: VS and ideal position-based VS (true poses).
@@ -65,9 +65,10 @@ class StrictConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> Self:
-        unknown = sorted(set(d) - cls.option_names())
+        names = cls.option_names()
+        unknown = set(d) - names
         if unknown:
-            raise ConfigError(f"{cls.config_name}: unknown option(s) {', '.join(unknown)}")
+            raise ConfigError(f"{cls.config_name}: {unknown_names('option', unknown, names)}")
         return cls(**d)
 
     def replace(self, **changes) -> Self:

@@ -5,7 +5,23 @@ Exit codes: 2 for usage errors (bad options or input files), 1 for runtime error
 
 from __future__ import annotations
 
+import difflib
+from collections.abc import Iterable
 from pathlib import Path
+
+
+def unknown_names(kind: str, unknown: Iterable[str], known: Iterable[str], prefix: str = "") -> str:
+    """The message for names that are not among `known`: "unknown option(s) lk_windw (did you
+    mean lk_window?)", or, when none is close, the known names (up to 30 of them). `prefix`
+    ("control.") is put before every name shown, not compared."""
+    unknown, known = sorted(unknown), sorted(known)
+    msg = f"unknown {kind}(s) {', '.join(prefix + n for n in unknown)}"
+    hints = [c[0] for n in unknown if (c := difflib.get_close_matches(n, known, n=1, cutoff=0.6))]
+    if hints:
+        return f"{msg} (did you mean {', '.join(prefix + h for h in dict.fromkeys(hints))}?)"
+    if known and len(known) <= 30:
+        return f"{msg}; known: {', '.join(prefix + n for n in known)}"
+    return msg
 
 
 class VitvsError(Exception):

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import D435I_COLOR, Intrinsics
-from ..errors import ConfigError, InputFileError
+from ..errors import ConfigError, InputFileError, unknown_names
 from ..io import typed_value
 
 #: The scene file of the paper's planar-poster benchmark (in the source tree, not the wheel).
@@ -113,10 +113,9 @@ class SceneConfig:
     def with_overrides(self, **kw) -> SceneConfig:
         """A copy with some fields replaced (validated); unknown names are a ConfigError."""
         names = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(kw) - names)
+        unknown = set(kw) - names
         if unknown:
-            known = ", ".join(sorted(names))
-            raise ConfigError(f"scene: unknown override(s) {', '.join(unknown)}; known: {known}")
+            raise ConfigError(f"scene: {unknown_names('override', unknown, names)}")
         return dataclasses.replace(self, **kw)
 
     @property
@@ -187,7 +186,7 @@ def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
 
     unknown = sorted(set(data) - set(_SCHEMA))
     if unknown:
-        raise InputFileError(path, f"unknown section(s) {', '.join(unknown)}")
+        raise InputFileError(path, unknown_names("section", unknown, _SCHEMA))
     vals: dict[str, dict] = {}
     for section, keys in _SCHEMA.items():
         if section not in data:
@@ -197,7 +196,7 @@ def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
             raise InputFileError(path, f"{section}: expected a table [{section}]")
         bad = sorted(set(table) - set(keys))
         if bad:
-            raise InputFileError(path, f"unknown key(s) {', '.join(f'{section}.{k}' for k in bad)}")
+            raise InputFileError(path, unknown_names("key", bad, keys, prefix=f"{section}."))
         vals[section] = {}
         for key, (kind, required) in keys.items():
             if key not in table:

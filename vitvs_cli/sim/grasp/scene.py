@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ...camera import Intrinsics
-from ...errors import ConfigError, InputFileError
+from ...errors import ConfigError, InputFileError, unknown_names
 from ...io import typed_value as _typed
 from ..scene import R_WORLD_DOWN
 from .objects import get_instance
@@ -460,7 +460,8 @@ class GraspScene:
             raise ConfigError(f"scene: no section {section!r} to override")
         bad = sorted(set(kw) - set(cur.keys()))
         if bad:
-            raise ConfigError(f"scene: unknown key(s) {', '.join(f'{section}.{k}' for k in bad)}")
+            msg = unknown_names("key", bad, cur.keys(), prefix=f"{section}.")
+            raise ConfigError(f"scene: {msg}")
         return dataclasses.replace(self, **{section: dataclasses.replace(cur, **kw)})
 
     def with_trials(self, n: int) -> GraspScene:
@@ -522,9 +523,10 @@ def check_refine_options(options: dict) -> None:
         raise ConfigError(f"refine: expected a table [refine], got {options!r}")
     if "mode" in options:
         raise ConfigError("refine.mode: the mode is --refine MODE, not a scene setting")
-    unknown = sorted(set(options) - RefineConfig.option_names())
+    names = RefineConfig.option_names() - {"mode"}
+    unknown = set(options) - names
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(f'refine.{k}' for k in unknown)}")
+        raise ConfigError(unknown_names("key", unknown, names, prefix="refine."))
     try:
         RefineConfig.from_dict(options)
     except ConfigError as e:
@@ -537,7 +539,7 @@ def _table(path: Path, name: str, table, keys: dict) -> dict:
         raise InputFileError(path, f"{name}: expected a table [{name}]")
     bad = sorted(set(table) - set(keys))
     if bad:
-        raise InputFileError(path, f"unknown key(s) {', '.join(f'{name}.{k}' for k in bad)}")
+        raise InputFileError(path, unknown_names("key", bad, keys, prefix=f"{name}."))
     out = {}
     for key, (kind, required) in keys.items():
         if key not in table:
@@ -563,7 +565,8 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
         raise InputFileError(path, f"not valid TOML ({e})") from None
     unknown = sorted(set(data) - set(_SCHEMA) - {"categories", "refine"})
     if unknown:
-        raise InputFileError(path, f"unknown section(s) {', '.join(unknown)}")
+        known = [*_SCHEMA, "categories", "refine"]
+        raise InputFileError(path, unknown_names("section", unknown, known))
     vals: dict[str, dict | None] = {}  # [task] stays a dict; the others become Sections
     for section, (required, keys) in _SCHEMA.items():
         if section not in data:
