@@ -145,7 +145,9 @@ def test_wrong_turns_counts_chosen_turns_off_the_nearest_quarter_turn():
 
     assert wrong_turns([rec(None, True)]) is None  # no rotation compensation: nothing to judge
     recs = [rec(3.0, True), rec(44.9, False), rec(45.1, False), rec(178.0, True), rec(None, True)]
-    assert wrong_turns(recs) == (2, 4, 1)
+    assert wrong_turns(recs) == (2, 4, 1, 0)
+    older = {"converged": True, "rotation": {"angle_deg": 90.0}}  # written before error_deg
+    assert wrong_turns([*recs, older, older]) == (2, 4, 1, 2)
 
 
 def test_cli_resume_shards_and_outputs(tmp_path, capsys):

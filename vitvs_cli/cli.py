@@ -652,10 +652,14 @@ def servo_sim(
     typer.echo(format_table({cfg.label: summarize(records)}))
     turns = wrong_turns(records)
     if turns is not None:
-        w, n, c = turns
+        older = (
+            f"; {turns.unjudged} older run record(s) lack the true roll and are not counted"
+            if turns.unjudged
+            else ""
+        )
         typer.echo(
-            f"rotation compensation: not the nearest quarter turn to the true roll in {w} of {n}"
-            f" runs ({c} of those converged)"
+            "rotation compensation: not the nearest quarter turn to the true roll in"
+            f" {turns.wrong} of {turns.judged} runs ({turns.converged} of those converged){older}"
         )
     typer.echo(f"wrote {out}")
 

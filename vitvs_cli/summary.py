@@ -18,6 +18,7 @@ import csv
 import io
 import math
 from collections.abc import Iterable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,14 +62,24 @@ def summarize(records: list[dict]) -> dict:
 WRONG_TURN_DEG = 45.0
 
 
-def wrong_turns(records: list[dict]) -> tuple[int, int, int] | None:
-    """(wrong, judged, converged of the wrong) over the servo-sim records whose rotation
-    compensation knows the true roll (`rotation.error_deg`); None when no record does."""
-    judged = [r for r in records if (r.get("rotation") or {}).get("error_deg") is not None]
+class WrongTurns(NamedTuple):
+    wrong: int  # chosen turn further than WRONG_TURN_DEG from the true roll
+    judged: int  # records that know the true roll
+    converged: int  # of the wrong ones
+    unjudged: int  # rotation-compensated records without the true roll (written before it was kept)
+
+
+def wrong_turns(records: list[dict]) -> WrongTurns | None:
+    """How often rotation compensation chose a turn other than the nearest quarter turn, over
+    the servo-sim records that know the true roll (`rotation.error_deg`); None when no record
+    does. Records of a resumed directory written before the key existed are counted apart."""
+    rotated = [r for r in records if r.get("rotation")]
+    judged = [r for r in rotated if r["rotation"].get("error_deg") is not None]
     if not judged:
         return None
     wrong = [r for r in judged if r["rotation"]["error_deg"] > WRONG_TURN_DEG]
-    return len(wrong), len(judged), sum(bool(r.get("converged")) for r in wrong)
+    conv = sum(bool(r.get("converged")) for r in wrong)
+    return WrongTurns(len(wrong), len(judged), conv, len(rotated) - len(judged))
 
 
 def format_table(groups: dict[str, dict]) -> str:
