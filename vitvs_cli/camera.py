@@ -7,13 +7,13 @@ Normalized coordinates are x = (u - cx) / fx, y = (v - cy) / fy in the OpenCV ca
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ConfigError, InputFileError, unknown_names
+from .io import read_json
 
 _KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
@@ -97,14 +97,7 @@ class Intrinsics:
     def from_json(cls, path: str | Path) -> Intrinsics:
         """Read {"fx", "fy", "cx", "cy", "width", "height"} from a JSON file."""
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputFileError(path, "file not found") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise InputFileError(path, f"cannot read ({e})") from None
-        except json.JSONDecodeError as e:
-            raise InputFileError(path, f"not valid JSON ({e.msg} at line {e.lineno})") from None
+        d = read_json(path, "an intrinsics file")
         try:
             return cls.from_dict(d, source=str(path))
         except ConfigError as e:

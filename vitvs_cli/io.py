@@ -8,6 +8,7 @@
   failure never leaves a half-written output file; a path that cannot be written is an
   OutputFileError naming that path. `write_all` makes several outputs all-or-nothing.
 - JSON out is strict JSON (`dumps`): NaN and +-Infinity become null, never bare NaN tokens.
+- Settings files in (`read_toml`, `read_json`): parsed, or an InputFileError naming the file.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import math
 import os
 import sys
 import tempfile
+import tomllib
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -113,6 +115,36 @@ def read_image(path: str | Path) -> np.ndarray:
     else:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(img)
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(path, "file not found") from None
+    except IsADirectoryError:
+        raise InputFileError(path, f"is a directory, expected {what}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputFileError(path, f"cannot read ({e})") from None
+
+
+def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
+    """The parsed TOML file; a missing, unreadable or invalid file is an InputFileError.
+    `what` names what a directory given in its place should have been ("a scene file")."""
+    path = Path(path)
+    try:
+        return tomllib.loads(_read_text(path, what))
+    except tomllib.TOMLDecodeError as e:
+        raise InputFileError(path, f"not valid TOML ({e})") from None
+
+
+def read_json(path: str | Path, what: str = "a JSON file"):
+    """The parsed JSON file; a missing, unreadable or invalid file is an InputFileError."""
+    path = Path(path)
+    try:
+        return json.loads(_read_text(path, what))
+    except json.JSONDecodeError as e:
+        raise InputFileError(path, f"not valid JSON ({e.msg} at line {e.lineno})") from None
 
 
 def typed_value(path: Path, where: str, value, kind: str):

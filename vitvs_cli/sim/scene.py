@@ -35,7 +35,6 @@ wrong types are errors that name the file and the key.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from numbers import Real
 from pathlib import Path
@@ -44,7 +43,7 @@ import numpy as np
 
 from ..camera import D435I_COLOR, Intrinsics
 from ..errors import ConfigError, InputFileError, unknown_names
-from ..io import typed_value
+from ..io import read_toml, typed_value
 
 #: The scene file of the paper's planar-poster benchmark (in the source tree, not the wheel).
 DEFAULT_SCENE_FILE = Path(__file__).resolve().parents[2] / "assets" / "scenes" / "poster.toml"
@@ -175,14 +174,7 @@ class SceneConfig:
 def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
     """Read a scene TOML file (format in the module docstring) into a SceneConfig."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputFileError(path, f"cannot read ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputFileError(path, f"not valid TOML ({e})") from None
+    data = read_toml(path, "a scene file")
 
     unknown = sorted(set(data) - set(_SCHEMA))
     if unknown:

@@ -41,7 +41,6 @@ Camera, Robot, Box, Control, Features, Start, Placement, BaseOffset, GraspMotion
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +48,7 @@ import numpy as np
 
 from ...camera import Intrinsics
 from ...errors import ConfigError, InputFileError, unknown_names
+from ...io import read_toml
 from ...io import typed_value as _typed
 from ..scene import R_WORLD_DOWN
 from .objects import get_instance
@@ -553,16 +553,7 @@ def _table(path: Path, name: str, table, keys: dict) -> dict:
 def load_grasp_scene(path: str | Path) -> GraspScene:
     """Read a grasp-sim scene file (format in the module docstring)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(path, "file not found") from None
-    except IsADirectoryError:
-        raise InputFileError(path, "is a directory, expected a scene file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputFileError(path, f"cannot read ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputFileError(path, f"not valid TOML ({e})") from None
+    data = read_toml(path, "a scene file")
     unknown = sorted(set(data) - set(_SCHEMA) - {"categories", "refine"})
     if unknown:
         known = [*_SCHEMA, "categories", "refine"]
