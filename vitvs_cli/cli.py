@@ -93,9 +93,9 @@ RotationRecheck = Annotated[
         "--rotation-recheck",
         metavar="MODE",
         help="re-check the roll once the feature error stops falling: off, margin (only when "
-        "the initial margin rule fired) or always; a roll by the winning turn (issue 16). "
-        "An extension beyond the paper, also under --protocol authors (the authors "
-        "compensate once, before servoing)",
+        "the initial margin rule fired) or always; a roll by the winning turn. An extension "
+        "beyond the paper (the authors compensate once, before servoing); in servo-sim also "
+        "under --protocol authors",
     ),
 ]
 RotationRecheckWindow = Annotated[
@@ -533,8 +533,8 @@ def servo_sim(
     protocol: Annotated[
         str,
         typer.Option(
-            help="authors (the authors' stop rules, controller options, perturbed textures, "
-            "rotation compensation by camera roll) or strict (servo-sim's own rules)"
+            help="authors (the authors' stop rules, controller options, texture stream for "
+            "--perturb, rotation compensation by camera roll) or strict (servo-sim's own rules)"
         ),
     ] = S.protocol,
     texture_filter: Annotated[
@@ -812,7 +812,7 @@ def report(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="output directory")] = Path("report"),
     with_paper: Annotated[
-        bool, typer.Option(help="append the paper's published Table I rows (quoted)")
+        bool, typer.Option(help="append the paper's published Table I and II figures (quoted)")
     ] = False,
     trajectories: Annotated[
         int, typer.Option(help="runs per configuration drawn in the trajectory plots")
