@@ -16,6 +16,7 @@ from vitvs_cli.refine import (
     Keypoints,
     RefineConfig,
     Refiner,
+    fit_homography,
     grid_index,
     grid_step_px,
     guided_match,
@@ -114,6 +115,21 @@ def test_stride_search_recovers_the_shift_on_a_fine_grid():
     assert np.abs(err).max() < 0.15
 
 
+@pytest.mark.parametrize("s_u, found", [(-0.9, True), (0.95, True), (-1.4, False)])
+def test_stride_search_reaches_max_shift_and_no_farther(s_u, found):
+    # max_shift 1 patch = 2 cells of the stride-7 grid: 0.9 patch (1.8 cells) is found,
+    # 1.4 patches (2.8 cells) is beyond the search and dropped
+    D7 = _encoding_desc(19, 19, stride=7, omega=0.15)
+    C7 = _encoding_desc(19, 19, (2 * s_u, 0.0), stride=7, omega=0.15)
+    d_px = _encoding_desc(10, 10).patch_centers_px()[[4, 5], [4, 5]]
+    coarse = Correspondences(d_px, d_px.copy(), np.ones(2), 2)
+    fine, ok = refine_stride(coarse, D7, C7, RefineConfig(mode="stride", max_shift=1.0))
+    assert ok.all() == found and ok.any() == found
+    if found:
+        err = fine.current_px[:, 0] - (fine.desired_px[:, 0] - s_u * 14)
+        assert np.abs(err).max() < 0.3, err
+
+
 # ----------------------------------------------------------------------- local
 
 
@@ -143,6 +159,27 @@ def test_local_recovers_a_subpixel_translation(method):
     assert np.median(err) < 0.1, np.median(err)
     est = np.median(fine.current_px - fine.desired_px, axis=0)
     np.testing.assert_allclose(est, shift, atol=0.1)
+
+
+def test_ncc_margin_rejects_a_repeated_pattern():
+    # a pattern repeating every 7 px both ways: the template correlates as well one period
+    # away, so the margin test drops every pair; the textured poster passes
+    h, w = 240, 320
+    yy, xx = np.mgrid[0:h, 0:w]
+    wave = np.sin(xx * 2 * np.pi / 7.0) + np.sin(yy * 2 * np.pi / 7.0)
+    stripes = (127 + 60 * wave).astype(np.uint8)
+    u, v = np.meshgrid(np.arange(40.0, 281.0, 40.0), np.arange(40.0, 201.0, 40.0))
+    d_px = np.stack([u.ravel(), v.ravel()], axis=1)
+    coarse = Correspondences(d_px, d_px + (1.0, 0.0), np.ones(len(d_px)), len(d_px))
+    patch = np.array([14.0 * 320 / 308, 14.0 * 240 / 308])
+    cfg = RefineConfig(mode="local", local_method="ncc", local_median=0)
+    _, ok = refine_local(stripes, stripes, coarse, patch, cfg)
+    assert not ok.any()
+    _, ok = refine_local(stripes, stripes, coarse, patch, cfg.replace(min_ncc_margin=0.0))
+    assert ok.mean() > 0.5  # the peaks themselves are perfect: the margin rejects them
+    d, c = _shifted(np.array([1.0, 0.0]))
+    _, ok = refine_local(to_grey(d), to_grey(c), coarse, patch, cfg)
+    assert ok.mean() > 0.8
 
 
 def test_local_survives_a_brightness_and_contrast_change():
@@ -183,8 +220,11 @@ def test_guided_rejects_a_planted_outlier_and_a_copied_region(dense_sift):
     c_px = _noisy_coarse(d_px, H, patch, rng)
     c_px[5] = (600.0, 40.0)  # a planted outlier among the coarse pairs
     coarse = Correspondences(d_px, c_px, np.ones(len(d_px)), len(d_px))
-    refiner = Refiner(RefineConfig(mode="guided", num_pairs=200), d, D)
-    res = refiner.refine(c, coarse)
+    cfg = RefineConfig(mode="guided", num_pairs=200)
+    # the coarse homography leaves the planted pair out of its inliers
+    _, inl = fit_homography(d_px, c_px, cfg.coarse_ransac * float(patch.mean()))
+    assert not inl[5] and inl.sum() >= 20
+    res = Refiner(cfg, d, D).refine(c, coarse)
     assert res.status == "refined"
     fine = res.correspondences
     assert len(fine) >= 40
@@ -236,18 +276,18 @@ def _err(corr, shift):
 
 
 @pytest.mark.parametrize(
-    "cfg",
+    "cfg, bound_px",
     [
-        RefineConfig(mode="subpatch"),
-        RefineConfig(mode="stride"),
-        RefineConfig(mode="local"),
-        RefineConfig(mode="local", local_method="lk"),
-        RefineConfig(mode="guided"),
-        RefineConfig(mode="guided", keypoints="akaze"),
+        (RefineConfig(mode="subpatch"), None),  # half a cell at most: 0.3 x the coarse error
+        (RefineConfig(mode="stride"), 1.0),
+        (RefineConfig(mode="local"), 0.3),
+        (RefineConfig(mode="local", local_method="lk"), 0.3),
+        (RefineConfig(mode="guided"), 0.5),
+        (RefineConfig(mode="guided", keypoints="akaze"), 0.5),
     ],
     ids=["subpatch", "stride", "local-ncc", "local-lk", "guided-sift", "guided-akaze"],
 )
-def test_every_mode_refines_the_dense_sift_pairs(translated, cfg):
+def test_every_mode_refines_the_dense_sift_pairs(translated, cfg, bound_px):
     d, c, D, C, ex, coarse, shift = translated
     res = Refiner(cfg, d, D, extractor=ex).refine(c, coarse, C, rng=np.random.default_rng(0))
     assert res.status == "refined", res.status
@@ -257,6 +297,8 @@ def test_every_mode_refines_the_dense_sift_pairs(translated, cfg):
     fine_med = np.median(_err(res.correspondences, shift))
     assert coarse_med > 5.0  # the coarse pairs are off by about 0.4 patch
     assert fine_med < 0.3 * coarse_med, (fine_med, coarse_med)
+    if bound_px is not None:  # the photometric and keypoint modes reach sub-pixel pairs
+        assert fine_med < bound_px, fine_med
 
 
 def test_mode_none_and_waiting_return_the_coarse_pairs(translated):
@@ -279,9 +321,24 @@ def test_mode_none_and_waiting_return_the_coarse_pairs(translated):
 def test_fall_back_to_coarse_when_refinement_loses_the_pairs(translated, mode):
     d, c, D, C, ex, coarse, _ = translated
     flat = np.full_like(c, 128)  # the fine stage finds nothing in a featureless image
-    res = Refiner(RefineConfig(mode=mode), d, D, extractor=ex).refine(flat, coarse, C)
-    assert res.status.startswith("fallback:"), res.status
+    cfg = RefineConfig(mode=mode)
+    res = Refiner(cfg, d, D, extractor=ex).refine(flat, coarse, C)
+    assert res.status == "fallback:too_few_pairs", res.status
+    assert res.n_fine < cfg.min_pairs
     assert res.correspondences is coarse and not res.refined
+
+
+def test_guided_falls_back_when_the_coarse_pairs_agree_on_no_plane(translated):
+    d, c, D, C, ex, coarse, _ = translated
+    rng = np.random.default_rng(5)
+    h, w = d.shape[:2]
+    cfg = RefineConfig(mode="guided")  # min_pairs 8 coarse inliers for its homography
+    for consistent, status in ((6, "fallback:no_homography"), (12, "refined")):
+        cur = coarse.current_px.copy()
+        cur[consistent:] = rng.uniform([0, 0], [w, h], (len(cur) - consistent, 2))
+        mixed = Correspondences(coarse.desired_px, cur, coarse.similarity, len(cur))
+        res = Refiner(cfg, d, D).refine(c, mixed, C)
+        assert res.status == status, (consistent, res.status)
 
 
 def test_fall_back_when_fine_and_coarse_disagree(translated):
@@ -306,6 +363,13 @@ def test_selection_is_seeded(translated):
     b = r.refine(c, coarse, rng=np.random.default_rng(3)).correspondences
     assert len(a) == 10
     np.testing.assert_array_equal(a.current_px, b.current_px)
+    others = [r.refine(c, coarse, rng=np.random.default_rng(s)).correspondences for s in (4, 5)]
+    assert any(not np.array_equal(o.current_px, a.current_px) for o in others)  # drawn
+    every = r.config.replace(num_pairs=1000)
+    pool = Refiner(every, d, D).refine(c, coarse).correspondences
+    assert len(pool) > 10
+    pool_rows = {tuple(p) for p in np.hstack([pool.desired_px, pool.current_px])}
+    assert {tuple(p) for p in np.hstack([a.desired_px, a.current_px])} <= pool_rows
 
 
 def test_with_stride_builds_the_fine_twin(dense_sift):
@@ -321,6 +385,13 @@ def test_subpatch_and_stride_need_their_inputs(translated):
         Refiner(RefineConfig(mode="subpatch"), d, D).refine(c, coarse)
     with pytest.raises(ConfigError, match="needs the dense extractor"):
         Refiner(RefineConfig(mode="stride"), d, D)
+    # on a stride-7 coarse grid, stride 2 would put coarse centres between fine cells and 7
+    # would describe the same grid again
+    coarse7 = with_stride(ex, 7)
+    for fine_stride in (2, 7):
+        cfg = RefineConfig(mode="stride", fine_stride=fine_stride)
+        with pytest.raises(ConfigError, match="must divide the coarse stride 7 and be smaller"):
+            Refiner(cfg, d, D, extractor=coarse7)
 
 
 # ----------------------------------------------------------------------- configuration
@@ -340,6 +411,9 @@ def test_subpatch_and_stride_need_their_inputs(translated):
         ("subpatch_fit", "cubic", "unknown subpatch_fit"),
         ("subpatch_side", "desired", "unknown subpatch_side"),
         ("softargmax_temperature", 0.0, "softargmax_temperature must be a number > 0"),
+        ("softargmax_temperature", 11.0, "softargmax_temperature must be a number > 0 and <= 10"),
+        ("min_pairs", True, "min_pairs must be an integer"),
+        ("max_shift", True, "max_shift must be a number"),
         ("fine_stride", 14, "fine_stride must be one of 1, 2, 7"),
         ("fine_stride", True, "fine_stride must be one of"),
         ("stride_subpatch", 1, "stride_subpatch must be true or false"),

@@ -85,7 +85,10 @@ class RefineConfig(StrictConfig):
             configuration valid JSON in run logs).
         min_pairs: fewer fine pairs than this -> fall back to the coarse pairs (>= 3, the
             least the control law takes).
-        max_shift: a fine point farther than this from its coarse prediction is dropped.
+        max_shift: local drops a fine point farther than this from its coarse point; stride
+            searches the fine cells within this of it (subpatch moves a point by at most
+            half a grid cell and guided keeps keypoints within guide_radius, so neither
+            needs it).
         max_disagreement: median distance of the fine points to their coarse predictions
             above this -> fall back.
         num_pairs: fine pairs returned, drawn at random (seeded) from those that passed;
@@ -99,14 +102,15 @@ class RefineConfig(StrictConfig):
     local: local_method "lk" (pyramidal Lucas-Kanade, lk_window px, lk_levels pyramid levels,
         forward-backward error at most max_fb_error px) or "ncc" (template of one patch, peak
         correlation at least min_ncc and at least min_ncc_margin above the best correlation
-        2 px or more from the peak (no edge or repeated pattern), searched within +-max_shift
+        3 px or more from the peak (no edge or repeated pattern), searched within +-max_shift
         patches; with ncc_polish a single-level Lucas-Kanade run from the NCC peak gives the
         sub-pixel position where it converges, since a parabola through NCC values is biased
         towards whole pixels);
         local_median: median filter (px, 0 = off) of both images first, against impulse noise.
     guided: keypoints "sift" or "akaze"; guide_radius (patches) around the prediction;
         ratio (Lowe's test among the keypoints inside the radius); coarse_ransac (patches,
-        reprojection threshold of the coarse homography).
+        reprojection threshold of the coarse homography; fewer than min_pairs coarse inliers
+        -> fall back, "no_homography": the coarse pairs do not agree on one plane).
     local and guided: fine_ransac_px, a final consistency check: fine pairs farther than this
         (px) from a RANSAC homography of the fine pairs are dropped; 0 = off (a scene far from
         planar, seen from far from the goal, has parallax a homography does not explain).
@@ -275,7 +279,7 @@ def grid_index(desc: Descriptors, px: np.ndarray) -> np.ndarray:
         i = int(np.argmax(bad))
         raise ShapeError(
             f"refine: pixel {tuple(px[i])} is not a patch centre of the {gh}x{gw} grid; "
-            "subpatch needs the coarse pairs of these descriptors"
+            "the refine stage needs the coarse pairs of these descriptors"
         )
     return idx
 
@@ -512,7 +516,9 @@ def refine_stride(
     d_rc = grid_index(desired_fine, coarse.desired_px)
     c_rc0 = grid_index(current_fine, coarse.current_px)
     ratio = patch_size_px(current_fine) / grid_step_px(current_fine)  # fine cells per patch
-    r = np.maximum(1, np.floor(config.max_shift * ratio + 1e-9)).astype(int)  # (u, v) cells
+    # a peak must be inside the window (its border is no peak), so the window reaches one cell
+    # beyond the farthest offset max_shift allows
+    r = np.floor(config.max_shift * ratio + 1e-9).astype(int) + 1  # (u, v) cells
     off_v = np.arange(-r[1], r[1] + 1)
     off_u = np.arange(-r[0], r[0] + 1)
     dn, cn = _grid(desired_fine), _grid(current_fine)
@@ -642,7 +648,7 @@ def _track_ncc(desired_grey, current_grey, coarse, patch_px, config):
             continue  # peak on the border of the search window: not a peak
         peaks[i] = r[y - 1 : y + 2, x - 1 : x + 2]
         cur[i] = c + np.array([x - rw, y - rh], np.float64)
-        # distinct: the best correlation 2 px or more away from the peak is clearly lower
+        # distinct: the best correlation 3 px or more away from the peak is clearly lower
         # (an edge or a repeated pattern correlates almost as well along itself)
         away = r.copy()
         away[max(0, y - 2) : y + 3, max(0, x - 2) : x + 3] = -1.0
@@ -813,6 +819,13 @@ class Refiner:
         if config.mode == "stride":
             if extractor is None:
                 raise ConfigError("refine: mode stride needs the dense extractor")
+            coarse_stride = extractor.backbone.stride
+            if config.fine_stride >= coarse_stride or coarse_stride % config.fine_stride:
+                raise ConfigError(
+                    f"refine: fine_stride {config.fine_stride} must divide the coarse stride "
+                    f"{coarse_stride} and be smaller (every coarse patch centre must be a "
+                    "fine one)"
+                )
             self._fine = with_stride(extractor, config.fine_stride)
         if config.mode in ("local", "guided"):
             self._desired_grey = to_grey(desired_rgb)
@@ -869,13 +882,13 @@ class Refiner:
             fine, ok = self._stride(current_rgb, coarse, timings)
             prediction = coarse.current_px[ok]
         else:
-            H, _ = fit_homography(
+            H, inl = fit_homography(
                 coarse.desired_px,
                 coarse.current_px,
                 cfg.coarse_ransac * float(self.patch_px.mean()),
             )
             timings["refine_homography"] = time.perf_counter() - t0
-            if H is None:
+            if H is None or int(inl.sum()) < cfg.min_pairs:
                 return RefineResult(coarse, coarse, "fallback:no_homography", err, 0, timings)
             fine = self._guided(current_rgb, H, current_mask, timings)
             prediction = project(H, fine.desired_px)
@@ -914,6 +927,7 @@ class Refiner:
         t0 = time.perf_counter()
         if self._desired_fine is None:  # described once, on the first engaged call
             self._desired_fine = self._fine.describe([self._desired_rgb])
+            timings["refine_desired"] = time.perf_counter() - t0
             t0 = time.perf_counter()
         cur = self._fine.describe([current_rgb])
         t1 = time.perf_counter()
