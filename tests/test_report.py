@@ -19,6 +19,7 @@ from vitvs_cli.report import (
     find_logs,
     frame_rate_tables,
     group_runs,
+    precision_table,
     read_run_dir,
     read_timings,
     read_trials,
@@ -176,6 +177,59 @@ def test_table1_equals_hand_computed_means_and_stds(tmp_path):
     # markdown and LaTeX show the same numbers, with n
     assert "| orb unperturbed [authors, bilinear] | 4 (3 conv.) | 75.0% | 2.00 ± 0.82 |" in t["md"]
     assert "orb unperturbed [authors, bilinear] & 4 & 75.0 & 3 & $2.00 \\pm 0.82$" in t["tex"]
+
+
+def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):
+    kw = {"method": "vitvs", "backbone": "dense-sift"}
+    coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")
+    make_run_dir(tmp_path / "coarse", coarse, make_records(coarse))
+    recs = make_records(fine)  # the same rows, a refine stage of 2 ms and 2 ms more control
+    for r in recs:
+        t = r["time_per_iteration_ms"]
+        t.update(refine=2.0, features=3.0, matching=1.0, control=0.5)
+        t["control_total"] += 2.0
+    make_run_dir(tmp_path / "fine", fine, recs)
+    groups, _ = groups_of(tmp_path)
+    t = precision_table(groups)
+    rows = {r["label"]: r for r in csv_rows(t["csv"])}
+    c = rows["vitvs [dense-sift] unperturbed [authors, bilinear]"]
+    f = rows["vitvs [dense-sift] refine local unperturbed [authors, bilinear]"]
+    # converged: 1.0 / 3.0 / 2.0 mm at 0.10 / 0.30 / 0.20 deg -> median 2.0; within 2 mm and
+    # 0.2 deg: runs 0 and 3 (the bounds count); length ratio 1.2 / 1.4 / 1.6: two above 1.3
+    assert (int(c["converged"]), int(c["in_target"]), int(c["long_paths"])) == (3, 2, 2)
+    assert float(c["end_error_mm_median"]) == pytest.approx(2.0)
+    assert float(c["end_error_mm_mean"]) == pytest.approx(2.0)
+    assert float(c["end_error_mm_std"]) == pytest.approx(np.sqrt(2 / 3))
+    assert float(c["length_ratio_median"]) == pytest.approx(1.4)
+    # controller: control_total 5 + run over runs 0..3 -> median 6.5; refined 8.5
+    assert float(c["controller_ms"]) == pytest.approx(6.5) and float(c["refine_ms"]) == 0.0
+    assert float(f["controller_ms"]) == pytest.approx(8.5) and float(f["refine_ms"]) == 2.0
+    assert float(f["cost"]) == pytest.approx(8.5 / 6.5, rel=1e-5)
+    assert c["cost"] == ""  # no refinement: nothing to compare with
+    assert "| 3/4 | 2 | 2.00 / 2.00 ± 0.82 |" in t["md"] and "| 1.31x |" in t["md"]
+
+
+def test_precision_cost_needs_the_same_configuration_without_refinement(tmp_path):
+    fine = ServoConfig(method="vitvs", backbone="dense-sift", refine="local")
+    other = ServoConfig(method="vitvs", backbone="dense-sift", refine="none", perturb="authors")
+    make_run_dir(tmp_path / "fine", fine, make_records(fine))
+    make_run_dir(tmp_path / "other", other, make_records(other))
+    groups, _ = groups_of(tmp_path)
+    assert all(r["cost"] == "" for r in csv_rows(precision_table(groups)["csv"]))
+
+
+def test_table1_names_the_ruler_of_its_rows(tmp_path):
+    authors = ServoConfig(method="orb")
+    strict = ServoConfig(method="orb", protocol="strict")
+    make_run_dir(tmp_path / "a", authors, make_records(authors))
+    groups, _ = groups_of(tmp_path)
+    assert "the authors' ruler" in table1(groups, False)["md"]
+    assert "ideal PBVS" not in table1(groups, False)["md"]
+    make_run_dir(tmp_path / "s", strict, make_records(strict))
+    groups, _ = groups_of(tmp_path)
+    md = table1(groups, False)["md"]
+    assert "ape_reference authors: the authors' ruler" in md
+    assert "ape_reference pbvs: against the ideal PBVS run" in md
 
 
 def test_with_paper_appends_quoted_rows_only_with_known_cells(tmp_path):
@@ -435,6 +489,8 @@ def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
         "table1.md",
         "table1.csv",
         "table1.tex",
+        "precision.md",
+        "precision.csv",
         "table2.md",
         "table2.csv",
         "frame_rate.md",

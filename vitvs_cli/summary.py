@@ -6,6 +6,8 @@ vitvs_cli.records describes them); nothing here imports `sim` or `report`.
 
 summarize / format_table (Table I): convergence rate over all runs; end error, APE, length ratio
 and iterations as mean +- population std over the converged runs (NaN where no value is finite).
+precision_summary: medians beside means, runs within the precision target, the controller's
+time per stage (the refinement comparison of `report`).
 wrong_turns: how often rotation compensation chose a turn other than the nearest quarter turn
 to the true roll (servo-sim records know it).
 table2 (Table II): grasp-sim trial successes per instance and category, failure reasons, box
@@ -80,6 +82,56 @@ def wrong_turns(records: list[dict]) -> WrongTurns | None:
     wrong = [r for r in judged if r["rotation"]["error_deg"] > WRONG_TURN_DEG]
     conv = sum(bool(r.get("converged")) for r in wrong)
     return WrongTurns(len(wrong), len(judged), conv, len(rotated) - len(judged))
+
+
+#: The precision target of a servo run (issue 11: the classical methods' precision): end error
+#: at most TARGET_MM and TARGET_DEG; a converged run's path is long above LONG_PATH x the
+#: reference length.
+TARGET_MM = 2.0
+TARGET_DEG = 0.2
+LONG_PATH = 1.3
+#: the controller's stages per iteration (time_per_iteration_ms keys), in table order
+CONTROLLER_STAGES = ("features", "matching", "refine", "control")
+
+
+def median_mean_std(xs: Iterable) -> tuple[float, float, float]:
+    """(median, mean, population std) of the finite values of `xs`; NaNs when there are none."""
+    a = np.asarray([x for x in xs if x is not None and np.isfinite(x)], float)
+    if len(a) == 0:
+        return float("nan"), float("nan"), float("nan")
+    return float(np.median(a)), float(a.mean()), float(a.std())
+
+
+def precision_summary(records: list[dict]) -> dict:
+    """The precision view of a group of servo-sim records.
+
+    Returns {"runs", "converged", "in_target" (converged runs within TARGET_MM and
+    TARGET_DEG), "long_paths" (converged runs with length ratio > LONG_PATH), (median, mean,
+    std) over the converged runs for end_error_mm, end_error_deg, ape_cm, length_ratio and
+    iterations, "controller_ms" (median over all runs of the per-run mean controller time per
+    iteration, "control_total"), and "stages_ms": {stage: median} for CONTROLLER_STAGES
+    (0 for a stage a run does not have: no refine stage = 0 ms)}.
+    """
+    conv = [r for r in records if r.get("converged")]
+    out: dict = {"runs": len(records), "converged": len(conv)}
+    out["in_target"] = sum(
+        r.get("end_error_mm") is not None
+        and r["end_error_mm"] <= TARGET_MM
+        and r.get("end_error_deg") is not None
+        and r["end_error_deg"] <= TARGET_DEG
+        for r in conv
+    )
+    out["long_paths"] = sum((r.get("length_ratio") or 0.0) > LONG_PATH for r in conv)
+    for key in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
+        out[key] = median_mean_std(r.get(key) for r in conv)
+    times = [r.get("time_per_iteration_ms") or {} for r in records]
+    ctl = [t["control_total"] for t in times if t.get("control_total") is not None]
+    out["controller_ms"] = float(np.median(ctl)) if ctl else float("nan")
+    out["stages_ms"] = {
+        k: float(np.median([t.get(k, 0.0) for t in times])) if ctl else float("nan")
+        for k in CONTROLLER_STAGES
+    }
+    return out
 
 
 def format_table(groups: dict[str, dict]) -> str:

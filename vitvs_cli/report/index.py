@@ -14,7 +14,9 @@ Statistics: `vitvs_cli.summary.summarize`. Robustness: a truncated last line of 
 (a job killed mid-write) is skipped with a warning naming the file; any other unreadable line
 is an error naming file and line.
 
-Outputs in --out: table1.{md,csv,tex}, table2.{md,csv}, frame_rate.{md,csv}, PNG plots
+Outputs in --out: table1.{md,csv,tex}, precision.{md,csv} (medians, the runs within the
+precision target, time per controller stage and the cost of refinement), table2.{md,csv},
+frame_rate.{md,csv}, PNG plots
 (matplotlib, Agg) and index.md, which shows every table and plot. --with-paper adds the paper's
 Table I and II (quoted), table1_vs_paper.{md,csv} and convergence_vs_paper.png.
 """
@@ -53,7 +55,7 @@ from .plots import (
     plot_frame_rate,
     plot_trajectories,
 )
-from .tables import frame_rate_tables, table1, table1_vs_paper
+from .tables import frame_rate_tables, precision_table, table1, table1_vs_paper
 
 
 @dataclass
@@ -132,6 +134,15 @@ def write_report(
             "Files: [table1.md](table1.md), [table1.csv](table1.csv), "
             "[table1.tex](table1.tex). One row per configuration (config.json's scene and "
             f"servo settings except {', '.join(POOLED_FIELDS)}, which is pooled).\n",
+        ]
+        pt = precision_table(groups)
+        text("precision.md", "# Precision: medians, the target and time per stage\n\n" + pt["md"])
+        text("precision.csv", pt["csv"])
+        body += [
+            "## Precision: medians, the target and time per stage\n",
+            pt["md"],
+            "",
+            "Files: [precision.md](precision.md), [precision.csv](precision.csv).\n",
         ]
         s = t1["summaries"]
         if with_paper:

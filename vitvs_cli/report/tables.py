@@ -1,4 +1,4 @@
-"""Tables of `vitvs report`: Table I (and ours beside the paper's), frame rate.
+"""Tables of `vitvs report`: Table I (and ours beside the paper's), precision, frame rate.
 
 Pure functions from grouped records to {"md", "csv", ...} strings; reading is in .inputs,
 the quoted numbers in .paper. Statistics: `vitvs_cli.summary.summarize` (convergence over all runs
@@ -10,11 +10,22 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import statistics
 
 import numpy as np
 
-from ..summary import STAT_KEYS, csv_num, format_table, summarize
+from ..summary import (
+    CONTROLLER_STAGES,
+    LONG_PATH,
+    STAT_KEYS,
+    TARGET_DEG,
+    TARGET_MM,
+    csv_num,
+    format_table,
+    precision_summary,
+    summarize,
+)
 from .inputs import ServoGroup, _machine, row_facts
 from .paper import (
     COLUMN_KEYS,
@@ -32,6 +43,25 @@ from .paper import (
 _STATS = STAT_KEYS
 
 
+#: what each APE / length-ratio reference (servo-sim's ape_reference, sim/metrics.py) measures
+RULERS = {
+    "authors": "the authors' ruler (APE against the straight line from the first recorded "
+    "pose to the goal walked in as many steps as the run took; length ratio over that straight "
+    "distance)",
+    "pbvs": "against the ideal PBVS run from the same start",
+    "line": "against the straight segment from the start to the goal",
+}
+
+
+def ruler_note(groups: list[ServoGroup]) -> str:
+    """The sentence that says which ruler the rows' APE and length ratio were measured with."""
+    used = sorted({str(g.servo.get("ape_reference")) for g in groups})
+    if len(used) == 1:
+        return f"APE and length ratio: {RULERS.get(used[0], used[0])}."
+    parts = "; ".join(f"ape_reference {u}: {RULERS.get(u, u)}" for u in used)
+    return f"APE and length ratio, per row's ape_reference: {parts}."
+
+
 def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     """{"md", "csv", "tex", "summaries"}: the three renderings of Table I."""
     summaries = {g.label: summarize(g.records) for g in groups}
@@ -43,8 +73,7 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     md += (
         "\n\nruns: all runs of the row (n = the converged ones). Converged: final translation "
         "and rotation errors below 10% of the initial ones. End error, APE, length ratio and "
-        "iterations: mean ± std (population) over the n converged runs. APE and length ratio "
-        "against the ideal PBVS run from the same start."
+        "iterations: mean ± std (population) over the n converged runs. " + ruler_note(groups)
     )
     if quoted:
         md += "\n\nThe paper's Table I (quoted):\n\n" + quoted_table1_md() + "\n\n" + PAPER_NOTE
@@ -113,6 +142,73 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
             tex.append(" & ".join(cells).replace("±", "\\pm") + " \\\\")
     tex += ["\\bottomrule", "\\end{tabular}"]
     return {"md": md, "csv": buf.getvalue(), "tex": "\n".join(tex) + "\n", "summaries": summaries}
+
+
+def _coarse_key(g: ServoGroup) -> str | None:
+    """The row key of the same configuration without refinement; None for a row without."""
+    servo = g.config["servo"]
+    if servo.get("refine") in (None, "none"):
+        return None
+    coarse = {**g.config, "servo": {**servo, "refine": "none", "refine_options": {}}}
+    return json.dumps(coarse, sort_keys=True, default=str)
+
+
+def _mms(v: tuple[float, float, float], digits: int) -> str:
+    med, mean, std = v
+    if not np.isfinite(med):
+        return "-"
+    return f"{med:.{digits}f} / {mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def precision_table(groups: list[ServoGroup]) -> dict:
+    """{"md", "csv"}: medians beside means, the runs within the precision target and the
+    controller's time per stage; "cost" is a refined row's controller time over that of the
+    same configuration with --refine none, where that row is among the inputs."""
+    sums = {g.key: precision_summary(g.records) for g in groups}
+    stage_cols = " | ".join(f"{k} ms" for k in CONTROLLER_STAGES)
+    md = [
+        f"| row | converged | in target | end error mm | end error ° | APE cm | length ratio | "
+        f"> {LONG_PATH:g} | controller ms | {stage_cols} | cost |",
+        "|---" * (10 + len(CONTROLLER_STAGES)) + "|",
+    ]
+    header = ["label", "runs", "converged", "in_target", "long_paths"]
+    for k in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
+        header += [f"{k}_median", f"{k}_mean", f"{k}_std"]
+    header += ["controller_ms"] + [f"{k}_ms" for k in CONTROLLER_STAGES] + ["cost"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for g in groups:
+        p = sums[g.key]
+        base = sums.get(_coarse_key(g) or "")
+        cost = p["controller_ms"] / base["controller_ms"] if base else float("nan")
+        ctl = p["controller_ms"]
+        stages = " | ".join(
+            "-" if not np.isfinite(p["stages_ms"][k]) else f"{p['stages_ms'][k]:.1f}"
+            for k in CONTROLLER_STAGES
+        )
+        md.append(
+            f"| {g.label} | {p['converged']}/{p['runs']} | {p['in_target']} | "
+            f"{_mms(p['end_error_mm'], 2)} | {_mms(p['end_error_deg'], 3)} | "
+            f"{_mms(p['ape_cm'], 1)} | {_mms(p['length_ratio'], 2)} | {p['long_paths']} | "
+            f"{'-' if not np.isfinite(ctl) else f'{ctl:.1f}'} | {stages} | "
+            f"{'-' if not np.isfinite(cost) else f'{cost:.2f}x'} |"
+        )
+        row = [g.label, p["runs"], p["converged"], p["in_target"], p["long_paths"]]
+        for k in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
+            row += [csv_num(v) for v in p[k]]
+        row += [csv_num(ctl)] + [csv_num(p["stages_ms"][k]) for k in CONTROLLER_STAGES]
+        w.writerow(row + [csv_num(cost)])
+    note = (
+        f"\n\nin target: converged runs that end within {TARGET_MM:g} mm and {TARGET_DEG:g}°. "
+        "End error, APE and length ratio: median / mean ± std (population) over the converged "
+        f"runs; > {LONG_PATH:g}: converged runs with a longer length ratio. Controller and "
+        "stages: median over all runs of each run's mean time per iteration (a stage a run "
+        "does not have counts 0). cost: the controller time over that of the same "
+        "configuration with --refine none, where that row is among the inputs (timings from "
+        "the machines the runs ran on)."
+    )
+    return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
 
 
 def _tex_escape(s: str) -> str:
