@@ -69,18 +69,26 @@ def broken(tmp_path_factory, pair):
     (b / "file").write_text("")  # outputs "under" it cannot be created
     write_image(b / "black.png", np.zeros_like(d))
     np.save(b / "depth3d.npy", np.ones((240, 320, 2), np.float32))
+    np.save(b / "depth_ok.npy", np.full((240, 320), 0.6, np.float32))
+    np.save(b / "depth_nan.npy", np.full((240, 320), np.nan, np.float32))
+    np.save(b / "depth_neg.npy", np.full((240, 320), -1.0, np.float32))
+    np.save(b / "depth_inf.npy", np.full((240, 320), np.inf, np.float32))
+    write_image(b / "one.png", d[:1, :1])
+    (b / "isdir.json").mkdir()
     with open(b / "archive.npy", "wb") as f:  # an .npz archive named .npy
         np.savez(f, depth=np.ones((240, 320)))
     k = {"fx": 250.0, "fy": 250.0, "cx": 160.0, "cy": 120.0, "width": 320, "height": 240}
     (b / "K.json").write_text(json.dumps(k))
     (b / "K_list.json").write_text("[]\n")
     (b / "K_nan.json").write_text(json.dumps({**k, "fx": float("nan")}))
+    (b / "K_str.json").write_text(json.dumps({**k, "fx": "250"}))
     torch.save({"a": _Obj()}, b / "obj.pth")
     scene = Path(DEFAULT_SCENE_FILE).read_text()
     (b / "scene_inf.toml").write_text(_replace_key(scene, "width_m", "inf"))
     (b / "scene_nan.toml").write_text(_replace_key(scene, "height_m", "nan"))
     (b / "scene_bad.toml").write_text("[[[ not toml\n")
     (b / "scene_unknown.toml").write_text(scene + "\n[extra]\nx = 1\n")
+    (b / "scene_tiny.toml").write_text(_replace_key(scene, "width", "1"))
     grasp = GRASP_SCENE.read_text()
     (b / "grasp_inf.toml").write_text(_replace_key(grasp, "fx", "inf"))
     # run directories: one real run of pbvs, then corrupted copies
@@ -89,8 +97,13 @@ def broken(tmp_path_factory, pair):
         main([*PBVS, "-o", str(base)])
     assert e.value.code == 0
     rec = _records(base)[0]
-    for name in ("garbage", "noconfig", "configlist", "runstr", "norun", "noconv"):
+    for name in ("garbage", "noconfig", "configlist", "runstr", "norun", "noconv", "negratio"):
         shutil.copytree(base, b / name)
+    for name, value in (("nanend", float("nan")), ("infape", float("inf"))):
+        shutil.copytree(base, b / name)
+        key = "end_error_mm" if name == "nanend" else "ape_cm"
+        (b / name / "runs.jsonl").write_text(json.dumps({**rec, key: value}) + "\n")
+    _write_records(b / "negratio", [{**rec, "length_ratio": -5.0}])
     with open(b / "garbage" / "runs.jsonl", "a") as f:
         f.write("garbage\n")
     (b / "noconfig" / "config.json").unlink()
@@ -149,6 +162,47 @@ CASES = [
         "K_nan.json",
     ),
     ("match-out-suffix", ["match", *SIFT, "-o", "{w}/m.txt"], 2, "m.txt"),
+    ("match-one-px", ["match", *SIFT, "{b}/one.png", "{b}/d.png"], 2, "one.png: 1x1 px"),
+    (
+        "match-out-new-folders",  # the folders made for the .npz go again with it
+        ["match", *SIFT, "-o", "{w}/new/sub/m.npz", "--json", "{b}/isdir.json"],
+        2,
+        "isdir.json",
+    ),
+    (
+        "match-depth-nan",
+        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_nan.npy"]
+        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
+        2,
+        "depth_nan.npy: no valid depth",
+    ),
+    (
+        "match-depth-inf",
+        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_inf.npy"]
+        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
+        2,
+        "depth_inf.npy: no valid depth",
+    ),
+    (
+        "match-depth-negative",
+        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_neg.npy"]
+        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
+        2,
+        "depth_neg.npy: negative depth",
+    ),
+    (
+        "match-K-string",
+        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_ok.npy"]
+        + ["--intrinsics", "{b}/K_str.json", "-o", "{w}/m.npz"],
+        2,
+        "K_str.json: fx must be a number, got '250'",
+    ),
+    (
+        "match-refine-shift-huge",
+        ["match", *SIFT, "--refine-option", "max_shift=1e300", "-o", "{w}/m.npz"],
+        2,
+        "max_shift must be a number > 0 and <= 10",
+    ),
     ("match-out-under-file", ["match", *SIFT, "-o", "{b}/file/m.npz"], 2, "file/m.npz"),
     (
         "match-json-under-file",  # the .npz is written first, then removed again
@@ -187,6 +241,12 @@ CASES = [
     ("servo-scene-bad", [*PBVS, "--scene", "{b}/scene_bad.toml"], 2, "not valid TOML"),
     ("servo-scene-unknown", [*PBVS, "--scene", "{b}/scene_unknown.toml"], 2, "extra"),
     ("servo-scene-missing", [*PBVS, "--scene", "{b}/nothere.toml"], 2, "nothere.toml"),
+    (
+        "servo-scene-tiny",
+        [*PBVS, "--scene", "{b}/scene_tiny.toml"],
+        2,
+        "scene_tiny.toml: camera: width and height must be at least 16 px",
+    ),
     ("servo-poster-cut", [*PBVS, "--poster", "{b}/cut.jpg"], 2, "truncated JPEG"),
     ("servo-shard", [*PBVS, "--shard", "3/2"], 2, "shard"),
     ("servo-record", [*PBVS, "--record", "some"], 2, "record"),
@@ -234,7 +294,15 @@ CASES = [
     ("report-run-string", ["report", "{b}/runstr", "-o", "{w}/rep"], 2, "'run' must be"),
     ("report-no-run", ["report", "{b}/norun", "-o", "{w}/rep"], 2, "missing run"),
     ("report-no-converged", ["report", "{b}/noconv", "-o", "{w}/rep"], 2, "converged"),
-    ("report-config-list", ["report", "{b}/configlist", "-o", "{w}/rep"], 2, "config.json"),
+    (
+        "report-config-list",
+        ["report", "{b}/configlist", "-o", "{w}/rep"],
+        2,
+        "config.json: expected a JSON object, got list",
+    ),
+    ("report-negative-ratio", ["report", "{b}/negratio", "-o", "{w}/rep"], 2, "length_ratio"),
+    ("report-nan-end-error", ["report", "{b}/nanend", "-o", "{w}/rep"], 2, "end_error_mm"),
+    ("report-inf-ape", ["report", "{b}/infape", "-o", "{w}/rep"], 2, "ape_cm"),
     ("report-no-config", ["report", "{b}/noconfig", "-o", "{w}/rep"], 2, "config.json"),
     ("report-out-file", ["report", "{b}/runs_ok", "-o", "{b}/d.png"], 2, "d.png"),
     ("report-trajectories", ["report", "{b}/runs_ok", "--trajectories", "-1"], 2, "-1"),

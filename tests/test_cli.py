@@ -107,6 +107,31 @@ def test_match_with_depth_writes_twist(files, capsys):
     assert z["error"].shape == (2 * len(z["desired_px"]),)
 
 
+def test_match_without_depth_at_the_pairs_writes_no_twist(files, capsys):
+    depth = np.zeros((480, 640), np.uint16)
+    depth[:4, :4] = 600  # valid only in a corner no pair lands in
+    cv2.imwrite(str(files / "corner.png"), depth)
+    o, j = files / "m.npz", files / "m.json"
+    argv = ["match", str(files / "d.png"), str(files / "c.png"), *SIFT, "-o", str(o)]
+    argv += ["--json", str(j), "--depth", str(files / "corner.png")]
+    code, out, err = run([*argv, "--intrinsics", str(files / "K.json")], capsys)
+    assert code == 0, err
+    assert "IBVS: not_enough_features (0 of" in out and "corner.png; no twist" in out
+    z = np.load(o)
+    assert np.isnan(z["twist"]).all()  # no twist was computed: not a zero "stop" command
+    doc = json.loads(j.read_text())
+    assert doc["twist"] is None and doc["ibvs_ok"] is False
+
+
+def test_match_of_featureless_images_warns_that_it_found_no_pairs(files, capsys):
+    write_image(files / "grey.png", np.full((480, 640, 3), 128, np.uint8))
+    argv = ["match", str(files / "grey.png"), str(files / "grey.png"), *SIFT]
+    code, out, err = run([*argv, "-o", str(files / "m.npz")], capsys)
+    assert code == 0, err
+    assert "0 pairs" in out and "warning: no pairs" in err
+    assert len(np.load(files / "m.npz")["desired_px"]) == 0
+
+
 def test_rotate_writes_json_and_rrd(files, capsys):
     from vitvs_cli.rotation import rotate_image
 

@@ -78,6 +78,9 @@ class Intrinsics:
             raise ConfigError(f"{source}: missing key(s) {', '.join(missing)}")
         if unknown:
             raise ConfigError(f"{source}: {unknown_names('key', unknown, _KEYS)}")
+        for k in _KEYS:  # "300" is text, not a number: float() would take it
+            if isinstance(d[k], bool) or not isinstance(d[k], int | float):
+                raise ConfigError(f"{source}: {k} must be a number, got {d[k]!r}")
         try:
             for k in ("width", "height"):
                 if float(d[k]) != int(d[k]):

@@ -356,17 +356,21 @@ def match(
         from .ibvs import EmaFilter, ibvs_step
 
         step = ibvs_step(corr.desired_px, corr.current_px, depth_m, K, cfg.ibvs, EmaFilter(1.0))
-        result.update(twist=step.twist, error=step.error, used=step.used)
+        # no twist was computed when the step failed: NaN / null, never a zero that reads
+        # like "stop"
+        twist = step.twist if step.ok else np.full(6, np.nan)
+        result.update(twist=twist, error=step.error, used=step.used)
         summary.update(
             ibvs_ok=step.ok,
             ibvs_status=step.status,
-            twist=step.twist.tolist(),
+            twist=step.twist.tolist() if step.ok else None,
             error_norm=step.error_norm if step.ok else None,
             points_used=step.n_used,
         )
     writers = [(out, lambda: write_npz(out, **result, config=np.array(dumps(summary))))]
     if json_out is not None:
-        doc = {**summary, **{k: np.asarray(v).tolist() for k, v in result.items()}}
+        # the summary's twist (null when none was computed) stands for the array's
+        doc = {**summary, **{k: np.asarray(v).tolist() for k, v in result.items() if k != "twist"}}
         writers.append((json_out, lambda: write_json(json_out, doc)))
     if viz is not None:
         from .viz import draw_matches
@@ -396,9 +400,16 @@ def match(
         msg += (
             f"; twist {np.array2string(np.asarray(summary['twist']), precision=4)}"
             if summary["ibvs_ok"]
-            else f"; IBVS: {summary['ibvs_status']}"
+            else f"; IBVS: {summary['ibvs_status']} ({summary['points_used']} of {len(corr)} "
+            f"pairs with a valid depth in {depth}; no twist)"
         )
     typer.echo(f"{label}: {msg}")
+    if not len(corr):
+        typer.echo(
+            "vitvs: warning: no pairs: no patch of the current image is a best buddy of one of "
+            "the desired image (featureless images, no overlap, or masks that leave nothing)",
+            err=True,
+        )
     for p in written:
         typer.echo(f"wrote {p}")
 

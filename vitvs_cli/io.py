@@ -114,6 +114,8 @@ def read_image(path: str | Path) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
     else:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if img.shape[0] < 2 or img.shape[1] < 2:
+        raise InputFileError(path, f"{img.shape[1]}x{img.shape[0]} px is too small (2x2 at least)")
     return np.ascontiguousarray(img)
 
 
@@ -231,6 +233,13 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
             f"depth is {d.shape[1]}x{d.shape[0]}, the image is "
             f"{expected_size[1]}x{expected_size[0]}",
         )
+    finite = d[np.isfinite(d)]
+    if finite.size and float(finite.min()) < 0:
+        raise InputFileError(
+            path, f"negative depth (min {float(finite.min()):g} m); depth is metric Z >= 0"
+        )
+    if not np.any(np.isfinite(d) & (d > 0)):
+        raise InputFileError(path, "no valid depth: every pixel is 0, NaN or infinite")
     return d
 
 
@@ -327,6 +336,8 @@ def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path
     naming its `path` (the file the user gave, not a temporary one or a parent folder); if one
     fails (or the command is interrupted) the files already written are removed, so that a
     failed command leaves no output at all. Returns the paths."""
+    writers = list(writers)
+    made = _missing_parents(Path(p) for p, _ in writers)
     written: list[Path] = []
     try:
         for path, w in writers:
@@ -336,8 +347,22 @@ def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path
     except BaseException:
         for p in written:
             p.unlink(missing_ok=True)
+        for d in made:  # the folders this command made for its outputs, deepest first
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if empty
         raise
     return written
+
+
+def _missing_parents(paths: Iterable[Path]) -> list[Path]:
+    """The folders above `paths` that do not exist yet, deepest first."""
+    out: set[Path] = set()
+    for p in paths:
+        for d in Path(p).absolute().parents:
+            if d.exists():
+                break
+            out.add(d)
+    return sorted(out, key=lambda d: len(d.parts), reverse=True)
 
 
 def finite_json(obj):

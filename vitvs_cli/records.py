@@ -106,6 +106,18 @@ class ServoRunRecord(Record):
         "ape_cm",
         "ape_deg",
     )
+    #: the measured quantities: each a finite number >= 0, or None where not measured
+    MEASURES = (
+        "iterations",
+        "initial_error_m",
+        "initial_error_deg",
+        "end_error_mm",
+        "end_error_deg",
+        "path_length_m",
+        "ape_cm",
+        "ape_deg",
+        "length_ratio",
+    )
 
     run: int
     label: str

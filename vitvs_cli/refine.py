@@ -148,7 +148,7 @@ class RefineConfig(StrictConfig):
         if self.engage_below is not None:
             _number("engage_below", self.engage_below, 0.0, lo_open=True)
         _integer("min_pairs", self.min_pairs, 3)
-        _number("max_shift", self.max_shift, 0.0, lo_open=True)
+        _number("max_shift", self.max_shift, 0.0, 10.0, lo_open=True)
         _number("max_disagreement", self.max_disagreement, 0.0, lo_open=True)
         _integer("num_pairs", self.num_pairs, 0)
         _choice("subpatch_fit", self.subpatch_fit, SUBPATCH_FITS)

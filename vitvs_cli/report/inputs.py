@@ -14,6 +14,7 @@ configuration from several directories and all shards are merged, a (seed, run) 
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -58,6 +59,8 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
     path = Path(path)
     cfg_file = path / "config.json"
     config = _read_config(cfg_file)
+    if config is not None and not isinstance(config, dict):
+        raise InputFileError(cfg_file, f"expected a JSON object, got {type(config).__name__}")
     if config is None or not isinstance(config.get("servo"), dict):
         raise InputFileError(cfg_file, 'not a servo-sim configuration (no "servo" section)')
     records = []
@@ -66,11 +69,29 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
             _require_record(f, i, rec, ServoRunRecord)
             # the id sorts, the flag counts
             check_record_fields(f, i, rec, ServoRunRecord.ID, ServoRunRecord.OK)
+            _check_metrics(f, i, rec)
             records.append({**rec, "_dir": str(path)})
     return RunDir(path, config, records)
 
 
-def _read_config(cfg_file: Path) -> dict | None:
+def _check_metrics(path: Path, lineno: int, rec: dict) -> None:
+    """A metric of a run line is a finite number >= 0 or null; a converged run has its end
+    errors. InputFileError naming file and line otherwise (never a table of impossible values)."""
+    for k in ServoRunRecord.MEASURES:
+        v = rec.get(k)
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise InputFileError(
+                path, f"line {lineno}: {k} must be a finite number >= 0 or null, got {v!r}"
+            )
+    if rec.get("converged") and (
+        rec.get("end_error_mm") is None or rec.get("end_error_deg") is None
+    ):
+        raise InputFileError(path, f"line {lineno}: a converged run without its end error")
+
+
+def _read_config(cfg_file: Path) -> dict | list | None:
     if not cfg_file.is_file():
         return None
     try:
@@ -79,7 +100,7 @@ def _read_config(cfg_file: Path) -> dict | None:
         raise InputFileError(cfg_file, f"cannot read ({e})") from None
     except json.JSONDecodeError:
         raise InputFileError(cfg_file, "not valid JSON") from None
-    return cfg if isinstance(cfg, dict) else None
+    return cfg
 
 
 @dataclass
@@ -149,12 +170,18 @@ def find_logs(paths: list[Path], exclude: Path | None = None) -> Inputs:
             names = set(files)
             runs = sorted(n for n in names if n.startswith("runs") and n.endswith(".jsonl"))
             cfg = _read_config(rootp / "config.json") if "config.json" in names else None
-            if cfg is not None and isinstance(cfg.get("servo"), dict):
+            if isinstance(cfg, dict) and isinstance(cfg.get("servo"), dict):
                 add("servo", rootp)
                 dirs[:] = []
                 continue
             if runs:
-                problem = "missing" if cfg is None else "not a servo-sim configuration"
+                problem = (
+                    "missing"
+                    if cfg is None
+                    else f"expected a JSON object, got {type(cfg).__name__}"
+                    if not isinstance(cfg, dict)
+                    else "not a servo-sim configuration"
+                )
                 raise InputFileError(
                     rootp / "config.json",
                     f"{problem}: {runs[0]} cannot be grouped without its configuration",

@@ -45,6 +45,9 @@ from ..camera import D435I_COLOR, Intrinsics
 from ..errors import ConfigError, InputFileError, unknown_names
 from ..io import read_toml, typed_value
 
+#: The smallest camera image the benchmark renders (as grasp-sim's --resolution).
+MIN_CAMERA_PX = 16
+
 #: The scene file of the paper's planar-poster benchmark (in the source tree, not the wheel).
 DEFAULT_SCENE_FILE = Path(__file__).resolve().parents[2] / "assets" / "scenes" / "poster.toml"
 
@@ -96,6 +99,12 @@ class SceneConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.intrinsics, Intrinsics):
             raise ConfigError(f"scene: intrinsics must be an Intrinsics, got {self.intrinsics!r}")
+        k = self.intrinsics
+        if k.width < MIN_CAMERA_PX or k.height < MIN_CAMERA_PX:
+            raise ConfigError(
+                f"scene: intrinsics: width and height must be at least {MIN_CAMERA_PX} px, got "
+                f"{k.width}x{k.height}"
+            )
         for name in ("poster_width_m", "poster_height_m", "desired_height_m"):
             v = getattr(self, name)
             if not (isinstance(v, Real) and not isinstance(v, bool) and np.isfinite(v) and v > 0):
