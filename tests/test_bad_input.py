@@ -115,6 +115,12 @@ def broken(tmp_path_factory, pair):
     return b
 
 
+def _depth_case(name: str, depth: str, intrinsics: str, needle: str) -> tuple:
+    """A match case with --depth {b}/depth and --intrinsics {b}/intrinsics."""
+    argv = ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", f"{{b}}/{depth}"]
+    return (name, [*argv, "--intrinsics", f"{{b}}/{intrinsics}", "-o", "{w}/m.npz"], 2, needle)
+
+
 # (id, argv with {b} = the broken directory and {w} = an empty work directory, exit code,
 #  text the error line must contain)
 CASES = [
@@ -169,34 +175,10 @@ CASES = [
         2,
         "isdir.json",
     ),
-    (
-        "match-depth-nan",
-        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_nan.npy"]
-        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
-        2,
-        "depth_nan.npy: no valid depth",
-    ),
-    (
-        "match-depth-inf",
-        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_inf.npy"]
-        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
-        2,
-        "depth_inf.npy: no valid depth",
-    ),
-    (
-        "match-depth-negative",
-        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_neg.npy"]
-        + ["--intrinsics", "{b}/K.json", "-o", "{w}/m.npz"],
-        2,
-        "depth_neg.npy: negative depth",
-    ),
-    (
-        "match-K-string",
-        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_ok.npy"]
-        + ["--intrinsics", "{b}/K_str.json", "-o", "{w}/m.npz"],
-        2,
-        "K_str.json: fx must be a number, got '250'",
-    ),
+    _depth_case("match-depth-nan", "depth_nan.npy", "K.json", "depth_nan.npy: no valid depth"),
+    _depth_case("match-depth-inf", "depth_inf.npy", "K.json", "depth_inf.npy: no valid depth"),
+    _depth_case("match-depth-negative", "depth_neg.npy", "K.json", "depth_neg.npy: negative"),
+    _depth_case("match-K-string", "depth_ok.npy", "K_str.json", "fx must be a number, got '250'"),
     (
         "match-refine-shift-huge",
         ["match", *SIFT, "--refine-option", "max_shift=1e300", "-o", "{w}/m.npz"],
