@@ -39,3 +39,31 @@ def test_every_name_a_script_imports_from_the_library_exists(path):
             except ModuleNotFoundError:
                 missing.append(f"{module}.{name}")
     assert not missing, f"{path.name} imports what vitvs_cli no longer has: {missing}"
+
+
+_SHELL = sorted((Path(__file__).resolve().parents[1] / "commands").glob("*.sh"))
+
+
+def _cli_flags(*commands: str) -> set[str]:
+    import typer
+
+    from vitvs_cli.cli import app
+
+    group = typer.main.get_command(app)
+    flags = set()
+    for c in commands:
+        for p in group.commands[c].params:
+            flags |= {*p.opts, *p.secondary_opts}
+    return flags
+
+
+@pytest.mark.parametrize(
+    "path", [p for p in _SHELL if "servo-sim" in p.read_text()], ids=lambda p: p.name
+)
+def test_every_option_a_benchmark_script_passes_exists(path):
+    import re
+
+    flags = _cli_flags("servo-sim", "report")
+    used = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", path.read_text()))
+    assert used, path
+    assert used <= flags, sorted(used - flags)
