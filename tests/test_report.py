@@ -278,6 +278,20 @@ def test_configurations_are_never_averaged_but_seeds_and_copies_merge(tmp_path):
     assert any("copy" in n and "counted once" in n for n in notes)
 
 
+def test_rows_of_two_posters_say_which_poster(tmp_path):
+    cfg = ServoConfig(method="orb")
+    make_run_dir(tmp_path / "builtin", cfg, make_records(cfg))
+    d = make_run_dir(tmp_path / "photo", cfg, make_records(cfg))
+    config = json.loads((d / "config.json").read_text())
+    config["scene"] = {**config["scene"], "poster_image": "/data/photo.png"}
+    (d / "config.json").write_text(json.dumps(config))
+    groups, _ = groups_of(tmp_path)
+    assert sorted(g.label for g in groups) == [
+        "orb unperturbed [authors, bilinear] (scene.poster_image=/data/photo.png)",
+        "orb unperturbed [authors, bilinear] (scene.poster_image=built-in)",
+    ]
+
+
 def test_shards_merge_to_the_unsharded_table(tmp_path):
     cfg = ServoConfig(method="sift")
     rows = ROWS * 3  # 12 runs

@@ -238,6 +238,12 @@ def _fmt_value(v) -> str:
     return str(v)
 
 
+def _label_value(key: str, v) -> str:
+    if key == "scene.poster_image" and v is None:
+        return "built-in"  # a scene without an image: the procedural poster
+    return _fmt_value(v)
+
+
 def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) -> list[str]:
     """Labels made unique: base labels shared by several items get their differing values."""
     by_base: dict[str, list[int]] = defaultdict(list)
@@ -258,7 +264,7 @@ def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) 
                 out[i] = (
                     base
                     + " ("
-                    + ", ".join(f"{k}={_fmt_value(items[i][1].get(k))}" for k in diff)
+                    + ", ".join(f"{k}={_label_value(k, items[i][1].get(k))}" for k in diff)
                     + ")"
                 )
     return out
