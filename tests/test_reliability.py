@@ -176,8 +176,10 @@ def test_1_signal_to_servo_sim_exits_with_one_line_and_keeps_runs(
 ):
     out = tmp_path / "s"
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "vitvs_cli", "servo-sim", "--method", "pbvs", "--poses", "200"]
-    cmd += ["--protocol", "strict", "--max-iterations", "40", "--record", "none"]
+    # a job of minutes (500 runs of 300 steps): on a loaded machine a short one (200 runs of 40
+    # steps, about 8 s) could finish before the signal came and exit 0 (seen once in CI)
+    cmd = [sys.executable, "-m", "vitvs_cli", "servo-sim", "--method", "pbvs", "--poses", "500"]
+    cmd += ["--protocol", "strict", "--max-iterations", "300", "--record", "none"]
     cmd += ["--no-progress", "--workers", str(workers), "-o", str(out)]
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     log = out / "runs.jsonl"
