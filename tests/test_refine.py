@@ -182,6 +182,29 @@ def test_ncc_margin_rejects_a_repeated_pattern():
     assert ok.mean() > 0.8
 
 
+def test_lk_forward_backward_test_rejects_what_it_cannot_track():
+    # the current view is another texture: LK still "converges" somewhere, but tracking back
+    # does not return to the start, so the forward-backward test drops the pairs
+    d, _ = _shifted(np.array([0.0, 0.0]))
+    other = cv2.resize(textures.poster(11), (320, 240), interpolation=cv2.INTER_AREA)
+    u, v = np.meshgrid(np.arange(40.0, 281.0, 40.0), np.arange(40.0, 201.0, 40.0))
+    d_px = np.stack([u.ravel(), v.ravel()], axis=1)
+    coarse = Correspondences(d_px, d_px.copy(), np.ones(len(d_px)), len(d_px))
+    patch = np.array([14.0 * 320 / 308, 14.0 * 240 / 308])
+    cfg = RefineConfig(mode="local", local_method="lk", local_median=0)
+    _, ok = refine_local(to_grey(d), to_grey(other), coarse, patch, cfg)
+    assert ok.mean() < 0.2
+    _, ok_same = refine_local(
+        to_grey(d), to_grey(_shifted(np.array([1.3, -0.7]))[1]), coarse, patch, cfg
+    )
+    assert ok_same.mean() > 0.8
+    # some unrelated pairs pass every other test (converged, within max_shift): with the
+    # forward-backward test switched off (a huge allowed error) they would be kept
+    loose = cfg.replace(max_fb_error=1e3)
+    _, ok_loose = refine_local(to_grey(d), to_grey(other), coarse, patch, loose)
+    assert ok_loose.any() and not ok[ok_loose].any()
+
+
 def test_local_survives_a_brightness_and_contrast_change():
     shift = np.array([-2.4, 1.7])
     d, c = _shifted(shift)
