@@ -176,12 +176,19 @@ def test_1_signal_to_servo_sim_exits_with_one_line_and_keeps_runs(
 ):
     out = tmp_path / "s"
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    # a job of minutes (500 runs of 300 steps): on a loaded machine a short one (200 runs of 40
-    # steps, about 8 s) could finish before the signal came and exit 0 (seen once in CI)
-    cmd = [sys.executable, "-m", "vitvs_cli", "servo-sim", "--method", "pbvs", "--poses", "500"]
-    cmd += ["--protocol", "strict", "--max-iterations", "300", "--record", "none"]
+    cmd = [sys.executable, "-m", "vitvs_cli", "servo-sim", "--method", "pbvs", "--poses", "200"]
+    cmd += ["--protocol", "strict", "--max-iterations", "40", "--record", "none"]
     cmd += ["--no-progress", "--workers", str(workers), "-o", str(out)]
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # A shell starts a background job (`cmd &`) with SIGINT ignored, and Python then keeps it
+    # ignored: a test suite run in the background would see Ctrl-C "lost" (exit 0 after the
+    # whole job). The child gets the default disposition back, as a terminal job has it.
+    p = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     log = out / "runs.jsonl"
     try:
         # poll (no timing asserted) until a run is logged; a loaded machine may take minutes
@@ -201,8 +208,10 @@ def test_1_signal_to_servo_sim_exits_with_one_line_and_keeps_runs(
             p.kill()
     assert p.returncode == code, err
     assert word in one_line(err.decode())  # one line: no worker's traceback either
-    recs = [json.loads(s) for s in log.read_text().splitlines()]
-    assert recs and [r["run"] for r in recs] == list(range(len(recs)))
+    ids = [json.loads(s)["run"] for s in log.read_text().splitlines()]
+    assert ids and len(set(ids)) == len(ids) and set(ids) <= set(range(200))
+    if workers == 1:  # one process runs them in order; workers log them as they finish
+        assert ids == list(range(len(ids)))
 
 
 # 2. a complete garbage last line -------------------------------------------------------------
