@@ -292,6 +292,28 @@ def test_rows_of_two_posters_say_which_poster(tmp_path):
     ]
 
 
+def test_one_poster_in_two_folders_is_one_row(tmp_path):
+    # the row is the poster's content (its SHA-256), not the folder it lay in
+    cfg = ServoConfig(method="orb")
+    posters = {
+        "a": ("/x/p.png", "1" * 64),
+        "b": ("/y/p.png", "1" * 64),
+        "c": ("/x/p.png", "2" * 64),
+    }
+    for name, (path, sha) in posters.items():
+        d = make_run_dir(tmp_path / name, cfg, make_records(cfg))
+        config = json.loads((d / "config.json").read_text())
+        config["scene"] = {**config["scene"], "poster_image": path, "poster_image_sha256": sha}
+        (d / "config.json").write_text(json.dumps(config))
+    groups, _ = groups_of(tmp_path)
+    assert sorted(len(g.dirs) for g in groups) == [1, 2]
+    two = next(g for g in groups if len(g.dirs) == 2)
+    assert sorted(p.name for p in two.dirs) == ["a", "b"]
+    assert sorted(g.label for g in groups) == [
+        f"orb unperturbed [authors, bilinear] (scene.poster_image_sha256={c * 12})" for c in "12"
+    ]
+
+
 def test_shards_merge_to_the_unsharded_table(tmp_path):
     cfg = ServoConfig(method="sift")
     rows = ROWS * 3  # 12 runs

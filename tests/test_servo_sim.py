@@ -577,3 +577,38 @@ def test_each_protocol_has_its_ruler_and_the_label_names_another():
     assert ServoConfig(method="orb").label.endswith("[authors, bilinear]")
     with pytest.raises(ConfigError, match="--ape-reference must be one of authors, pbvs, line"):
         ServoConfig(ape_reference="geodesic")
+
+
+def test_a_resumed_directory_compares_the_poster_by_its_content(tmp_path, capsys):
+    # config.json records the poster file's SHA-256 beside its path: the same file moved to
+    # another folder resumes (the finished run is not run again), a changed file is refused,
+    # and a directory written before the hash was recorded resumes by the path as it did.
+    import cv2
+
+    from vitvs_cli.textures import poster
+
+    img = poster(0)[::4, ::4]
+    first, moved = tmp_path / "a" / "p.png", tmp_path / "b" / "p.png"
+    for f in (first, moved):
+        f.parent.mkdir()
+        cv2.imwrite(str(f), img[:, :, ::-1])
+    out = tmp_path / "o"
+    argv = ["servo-sim", "--method", "pbvs", "--protocol", "strict", "--max-iterations", "2"]
+    argv += ["--poses", "1", "--record", "none", "--no-progress", "-o", str(out)]
+    code, _, err = run([*argv, "--poster", str(first)], capsys)
+    assert code == 0, err
+    conf = json.loads((out / "config.json").read_text())
+    assert len(conf["scene"]["poster_image_sha256"]) == 64
+    log = (out / "runs.jsonl").read_text()
+    code, _, err = run([*argv, "--poster", str(moved)], capsys)
+    assert code == 0, err
+    assert (out / "runs.jsonl").read_text() == log  # nothing run again
+    cv2.imwrite(str(moved), 255 - img[:, :, ::-1])
+    code, _, err = run([*argv, "--poster", str(moved)], capsys)
+    assert code == 2 and "another scene configuration" in err and "poster_image_sha256" in err
+    del conf["scene"]["poster_image_sha256"]  # as written before hashes were recorded
+    (out / "config.json").write_text(json.dumps(conf))
+    code, _, err = run([*argv, "--poster", str(first)], capsys)
+    assert code == 0, err
+    code, _, err = run([*argv, "--poster", str(moved)], capsys)
+    assert code == 2 and "scene.poster_image:" in err

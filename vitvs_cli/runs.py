@@ -237,11 +237,12 @@ def prepare_dir(
             )
         new = json.loads(dumps(config))
         for key in keys:
-            if old.get(key) != new[key]:
+            was, asked = comparable(old.get(key), new[key]), comparable(new[key], old.get(key))
+            if was != asked:
                 raise InputFileError(
                     cfg_file,
                     f"this directory holds {prefix} of another {key} configuration "
-                    f"({first_difference(old.get(key), new[key], key)}); "
+                    f"({first_difference(was, asked, key)}); "
                     "use another --out or --overwrite",
                 )
         ext_old = old.get(extend) if extend is not None else None
@@ -314,6 +315,29 @@ def _undo_empty_start(out: Path, created_dir: bool, created_cfg: bool, log: Path
             d = out / sub if sub else out
             with contextlib.suppress(OSError):
                 d.rmdir()  # only if empty
+
+
+#: config keys that hold a file's location beside its content hash `<key>_sha256`
+HASHED_SUFFIX = "_sha256"
+
+
+def comparable(section, other=None):
+    """A config.json section as two runs' configurations are compared: a file's location
+    (`poster_image`) is left out where the SHA-256 of its content (`poster_image_sha256`) is
+    recorded, so the same file in another folder is the same configuration and a changed file
+    is not. With `other` (the section it is compared with), a hash that `other` lacks (a
+    directory written before hashes were recorded) is left out instead, and the location
+    compared as it was then."""
+    if not isinstance(section, dict):
+        return section
+    out = dict(section)
+    for key in [k for k in section if k.endswith(HASHED_SUFFIX)]:
+        location = key.removesuffix(HASHED_SUFFIX)
+        if isinstance(other, dict) and key not in other:
+            del out[key]
+        elif section[key] is not None:
+            out.pop(location, None)
+    return out
 
 
 def first_difference(old, new, path: str) -> str:

@@ -23,7 +23,7 @@ from pathlib import Path
 from ..errors import InputFileError, VitvsUsageError
 from ..io import read_jsonl
 from ..records import GraspTrialRecord, Record, ServoRunRecord
-from ..runs import check_record_fields
+from ..runs import check_record_fields, comparable
 
 #: servo fields that do not define a row: runs differing only in these are pooled.
 POOLED_FIELDS = ("seed",)
@@ -241,6 +241,8 @@ def _fmt_value(v) -> str:
 def _label_value(key: str, v) -> str:
     if key == "scene.poster_image" and v is None:
         return "built-in"  # a scene without an image: the procedural poster
+    if key.endswith("_sha256") and isinstance(v, str):
+        return v[:12]  # enough to tell two files apart in a label
     return _fmt_value(v)
 
 
@@ -299,7 +301,8 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
     seen: dict[str, set] = defaultdict(set)
     for rd in run_dirs:
         cfg = row_config(rd.config)
-        key = json.dumps(cfg, sort_keys=True, default=str)
+        # one row per poster content: the same file in two folders is one configuration
+        key = json.dumps({**cfg, "scene": comparable(cfg["scene"])}, sort_keys=True, default=str)
         g = groups.get(key)
         if g is None:
             g = groups[key] = ServoGroup(key, cfg, "", [], [], [], [])

@@ -167,14 +167,26 @@ class SceneConfig:
 
         return read_image(self.poster_image)
 
+    def poster_sha256(self) -> str | None:
+        """SHA-256 of the poster image file's bytes (None for the built-in poster): what a run
+        directory compares, so that a resumed run is refused when the file changed and accepted
+        when the same file lies elsewhere."""
+        if self.poster_image is None:
+            return None
+        from ..io import file_sha256
+
+        return file_sha256(self.poster_image)
+
     def to_dict(self) -> dict:
-        """JSON-serialisable form (for run log headers)."""
+        """JSON-serialisable form (for run log headers); the poster image by its path and the
+        SHA-256 of its bytes."""
         return {
             "intrinsics": self.intrinsics.to_dict(),
             "poster_width_m": self.poster_width_m,
             "poster_height_m": self.poster_height_m,
             "poster_z_m": self.poster_z_m,
             "poster_image": None if self.poster_image is None else str(self.poster_image),
+            "poster_image_sha256": self.poster_sha256(),
             "background_grey": self.background_grey,
             "desired_height_m": self.desired_height_m,
         }
