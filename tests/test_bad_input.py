@@ -91,6 +91,7 @@ def broken(tmp_path_factory, pair):
     (b / "scene_tiny.toml").write_text(_replace_key(scene, "width", "1"))
     grasp = GRASP_SCENE.read_text()
     (b / "grasp_inf.toml").write_text(_replace_key(grasp, "fx", "inf"))
+    (b / "grasp_gain.toml").write_text(_replace_key(grasp, "gain", "-1"))
     # run directories: one real run of pbvs, then corrupted copies
     base = b / "runs_ok"
     with pytest.raises(SystemExit) as e:
@@ -134,7 +135,7 @@ CASES = [
     ("match-one-image", ["match", *SIFT, "{b}/d.png"], 2, "give both"),
     ("match-seed", ["match", *SIFT, "--seed", "-1"], 2, "seed"),
     ("match-gain-inf", ["match", *SIFT, "--gain", "inf"], 2, "gain"),
-    ("match-pairs-0", ["match", *SIFT, "--pairs", "0"], 2, "num_pairs"),
+    ("match-pairs-0", ["match", *SIFT, "--pairs", "0"], 2, "--pairs must be a positive"),
     ("match-size", ["match", *SIFT, "--size", "100"], 2, "100"),
     ("match-backbone", ["match", "--backbone", "nope"], 2, "nope"),
     ("match-cutoff", ["match", *SIFT, "--cutoff", "2"], 2, "cutoff"),
@@ -216,6 +217,14 @@ CASES = [
     # servo-sim
     ("servo-seed", [*PBVS, "--seed", "-1"], 2, "seed"),
     ("servo-gain-inf", [*PBVS, "--gain", "inf"], 2, "gain"),
+    ("servo-pairs-0", [*PBVS, "--pairs", "0"], 2, "--pairs must be a positive integer, got 0"),
+    ("servo-iterations-0", [*PBVS, "--max-iterations", "0"], 2, "--max-iterations must"),
+    (
+        "servo-refine-pairs",  # a refine option of the same name is not the flag's
+        ["servo-sim", *SIFT, "--pairs", "8", "--refine-option", "num_pairs=-1", "-o", "{w}/s"],
+        2,
+        "refine: num_pairs must be an integer >= 0",
+    ),
     ("servo-dt-nan", [*PBVS, "--dt", "nan"], 2, "dt"),
     ("servo-method", ["servo-sim", "--method", "nope"], 2, "nope"),
     ("servo-scene-inf", [*PBVS, "--scene", "{b}/scene_inf.toml"], 2, "width_m"),
@@ -259,7 +268,14 @@ CASES = [
     ("grasp-scene-inf", ["grasp-sim", "--scene", "{b}/grasp_inf.toml"], 2, "fx"),
     ("grasp-scene-bad", ["grasp-sim", "--scene", "{b}/scene_bad.toml"], 2, "scene_bad.toml"),
     ("grasp-seed", ["grasp-sim", *SIFT, "--seed", "-1", "-o", "{w}/g"], 2, "seed"),
-    ("grasp-gain-inf", ["grasp-sim", *SIFT, "--gain", "inf", "-o", "{w}/g"], 2, "gain"),
+    ("grasp-gain-inf", ["grasp-sim", *SIFT, "--gain", "inf", "-o", "{w}/g"], 2, "--gain (lambda)"),
+    ("grasp-pairs-0", ["grasp-sim", *SIFT, "--pairs", "0", "-o", "{w}/g"], 2, "--pairs must"),
+    (
+        "grasp-scene-gain",  # a scene file's value keeps the file's name for it
+        ["grasp-sim", *SIFT, "--scene", "{b}/grasp_gain.toml", "-o", "{w}/g"],
+        2,
+        "control.gain: must be > 0",
+    ),
     ("grasp-shard", ["grasp-sim", *SIFT, "--shard", "x", "-o", "{w}/g"], 2, "shard"),
     ("grasp-mask", ["grasp-sim", *SIFT, "--mask", "nope", "-o", "{w}/g"], 2, "mask"),
     ("grasp-renderer", ["grasp-sim", *SIFT, "--renderer", "nope", "-o", "{w}/g"], 2, "renderer"),

@@ -6,8 +6,10 @@ Errors: every VitvsError and every usage error becomes one line on stderr and ex
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import re
 import signal
 import sys
 import time
@@ -191,6 +193,33 @@ def _refine_options(items: list[str] | None, mode: str) -> dict:
     return out
 
 
+# Config fields whose flag has another name; every other field's flag is its name with dashes.
+_PARAM_OF_FIELD = {"num_pairs": "pairs", "input_size": "size", "rotation_angles": "angles"}
+
+
+@contextlib.contextmanager
+def _named_as_flags(ctx: typer.Context):
+    """A ConfigError about a setting the user gave as a flag names the flag (`--pairs must
+    be ...`), not the config field (`num_pairs`) that Python callers and TOML files use. Only
+    a message that starts with the field, and only for a flag given on the command line: a
+    value from a scene file keeps its file's name for it, a refine option its `refine:`."""
+    try:
+        yield
+    except ConfigError as e:
+        msg = str(e)
+        # "num_pairs must ..." (a config field) or "control.gain: must ..." (a scene key)
+        head = re.match(r"(?:[a-z_]+\.([a-z][a-z0-9_]*):|([a-z][a-z0-9_]*))(?= )", msg)
+        field = head and (head.group(1) or head.group(2))
+        name = head and _PARAM_OF_FIELD.get(field, field)
+        for p in ctx.command.params if head else ():
+            source = ctx.get_parameter_source(p.name)
+            if p.name == name and getattr(source, "name", None) == "COMMANDLINE":
+                flag = max((o for o in p.opts if o.startswith("--")), key=len, default=None)
+                if flag:
+                    raise type(e)(flag + msg[head.end() :]) from None
+        raise
+
+
 def _controller_config(**kw):
     given = {k: kw.get(k) for k in ("weights", "layer", "facet")}
     kw["weights"] = _weights_arg(kw.get("weights"))
@@ -231,6 +260,7 @@ def _ground_truth(H, corr, size: int, image_size: tuple[int, int]) -> dict:
 # match --------------------------------------------------------------------------------------
 @app.command()
 def match(
+    ctx: typer.Context,
     desired: Annotated[
         Path | None, typer.Argument(help="desired image (omit both: built-in pair)")
     ] = None,
@@ -293,21 +323,22 @@ def match(
                     f"{im.shape[1]}x{im.shape[0]}"
                 )
         depth_m = read_depth(depth, c_img.shape[:2])
-    cfg = _controller_config(
-        backbone=backbone,
-        input_size=size,
-        beta=beta,
-        num_pairs=pairs,
-        cutoff=cutoff,
-        seed=seed,
-        weights=weights,
-        layer=layer,
-        facet=facet,
-        stride=stride,
-        gain=gain,
-        refine=refine,
-        refine_options=_refine_options(refine_option, refine),
-    )
+    with _named_as_flags(ctx):
+        cfg = _controller_config(
+            backbone=backbone,
+            input_size=size,
+            beta=beta,
+            num_pairs=pairs,
+            cutoff=cutoff,
+            seed=seed,
+            weights=weights,
+            layer=layer,
+            facet=facet,
+            stride=stride,
+            gain=gain,
+            refine=refine,
+            refine_options=_refine_options(refine_option, refine),
+        )
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
@@ -417,6 +448,7 @@ def match(
 # rotate -------------------------------------------------------------------------------------
 @app.command()
 def rotate(
+    ctx: typer.Context,
     desired: Annotated[
         Path | None, typer.Argument(help="desired image (omit both: built-in pair)")
     ] = None,
@@ -472,23 +504,24 @@ def rotate(
         _check_out(rrd, (".rrd",), "--rrd")
     d_img, c_img, _, label = _load_pair(desired, current)
     dm, cm = _read_masks(desired_mask, current_mask, d_img.shape[:2], c_img.shape[:2])
-    cfg = _controller_config(
-        backbone=backbone,
-        input_size=size,
-        beta=beta,
-        num_pairs=pairs,
-        cutoff=cutoff,
-        seed=seed,
-        weights=weights,
-        layer=layer,
-        facet=facet,
-        stride=stride,
-        rotation_angles=angles,
-        rotation_score=rotation_score,
-        rotation_margin=rotation_margin,
-        rotation_pairs=rotation_pairs,
-        rotation_keep_size=rotation_keep_size,
-    )
+    with _named_as_flags(ctx):
+        cfg = _controller_config(
+            backbone=backbone,
+            input_size=size,
+            beta=beta,
+            num_pairs=pairs,
+            cutoff=cutoff,
+            seed=seed,
+            weights=weights,
+            layer=layer,
+            facet=facet,
+            stride=stride,
+            rotation_angles=angles,
+            rotation_score=rotation_score,
+            rotation_margin=rotation_margin,
+            rotation_pairs=rotation_pairs,
+            rotation_keep_size=rotation_keep_size,
+        )
     cam = Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
     res = vs.compensate_rotation(c_img, cm)
@@ -527,6 +560,7 @@ def rotate(
 # servo-sim ----------------------------------------------------------------------------------
 @app.command("servo-sim")
 def servo_sim(
+    ctx: typer.Context,
     out: Annotated[Path, typer.Option("--out", "-o", help="run directory")] = Path("runs/servo"),
     method: Annotated[str, typer.Option(help="vitvs, sift, orb, akaze, dvs or pbvs")] = S.method,
     backbone: Backbone = V.backbone,
@@ -612,35 +646,36 @@ def servo_sim(
 
         read_image(poster)  # fail early, naming the file
         sc = sc.with_overrides(poster_image=poster.resolve())
-    cfg = ServoConfig(
-        method=method,
-        backbone=backbone,
-        weights=_weights_arg(weights),
-        rotation_compensation=rotation_compensation,
-        rotation_score=rotation_score,
-        rotation_recheck=rotation_recheck,
-        rotation_recheck_window=rotation_recheck_window,
-        refine=refine,
-        refine_options=_refine_options(refine_option, refine),
-        input_size=size,
-        beta=beta,
-        num_pairs=pairs,
-        cutoff=cutoff,
-        gain=gain,
-        alpha=alpha,
-        max_velocity=max_velocity,
-        dvs_gain=dvs_gain,
-        dt=dt,
-        max_iterations=max_iterations,
-        settle_velocity=settle_velocity,
-        settle_window=settle_window,
-        perturb=perturb,
-        seed=seed,
-        pose_seed=pose_seed,
-        ape_reference=ape_reference,
-        protocol=protocol,
-        texture_filter=texture_filter,
-    )
+    with _named_as_flags(ctx):
+        cfg = ServoConfig(
+            method=method,
+            backbone=backbone,
+            weights=_weights_arg(weights),
+            rotation_compensation=rotation_compensation,
+            rotation_score=rotation_score,
+            rotation_recheck=rotation_recheck,
+            rotation_recheck_window=rotation_recheck_window,
+            refine=refine,
+            refine_options=_refine_options(refine_option, refine),
+            input_size=size,
+            beta=beta,
+            num_pairs=pairs,
+            cutoff=cutoff,
+            gain=gain,
+            alpha=alpha,
+            max_velocity=max_velocity,
+            dvs_gain=dvs_gain,
+            dt=dt,
+            max_iterations=max_iterations,
+            settle_velocity=settle_velocity,
+            settle_window=settle_window,
+            perturb=perturb,
+            seed=seed,
+            pose_seed=pose_seed,
+            ape_reference=ape_reference,
+            protocol=protocol,
+            texture_filter=texture_filter,
+        )
     why = "--method vitvs with rotation compensation"
     _check_recheck(rotation_recheck, cfg.compensates_rotation, why)
     warn_unused_options(backbone if method == "vitvs" else method, weights=weights)
@@ -693,6 +728,7 @@ def _names(text: str | None) -> list[str] | None:
 
 @app.command("grasp-sim")
 def grasp_sim(
+    ctx: typer.Context,
     task: Annotated[
         str, typer.Option(help="grasp (mug, car, shoe) or box (box lifting)")
     ] = "grasp",
@@ -762,28 +798,29 @@ def grasp_sim(
     res = _resolution(resolution)
     if res is not None:
         sc = sc.with_resolution(*res)
-    feats = {"input_size": size, "beta": beta, "num_pairs": pairs}
-    sc = sc.with_overrides("features", **{k: v for k, v in feats.items() if v is not None})
-    ctl = {"gain": gain, "max_iterations": max_iterations}
-    sc = sc.with_overrides("control", **{k: v for k, v in ctl.items() if v is not None})
-    recipe = sc  # what a run directory compares: not the selection or the repeat counts
-    if trials is not None:
-        sc = sc.with_trials(trials)
-    sc = sc.select(_names(categories), _names(instances))
-    cfg = GraspConfig.for_scene(
-        sc,
-        backbone=backbone,
-        weights=_weights_arg(weights),
-        mask=mask,
-        rotation_compensation=rotation_compensation,
-        rotation_score=rotation_score,
-        rotation_recheck=rotation_recheck,
-        rotation_recheck_window=rotation_recheck_window,
-        refine=refine,
-        refine_options=_refine_options(refine_option, refine),
-        renderer=renderer,
-        seed=seed,
-    )
+    with _named_as_flags(ctx):
+        feats = {"input_size": size, "beta": beta, "num_pairs": pairs}
+        sc = sc.with_overrides("features", **{k: v for k, v in feats.items() if v is not None})
+        ctl = {"gain": gain, "max_iterations": max_iterations}
+        sc = sc.with_overrides("control", **{k: v for k, v in ctl.items() if v is not None})
+        recipe = sc  # what a run directory compares: not the selection or the repeat counts
+        if trials is not None:
+            sc = sc.with_trials(trials)
+        sc = sc.select(_names(categories), _names(instances))
+        cfg = GraspConfig.for_scene(
+            sc,
+            backbone=backbone,
+            weights=_weights_arg(weights),
+            mask=mask,
+            rotation_compensation=rotation_compensation,
+            rotation_score=rotation_score,
+            rotation_recheck=rotation_recheck,
+            rotation_recheck_window=rotation_recheck_window,
+            refine=refine,
+            refine_options=_refine_options(refine_option, refine),
+            renderer=renderer,
+            seed=seed,
+        )
     _check_recheck(rotation_recheck, rotation_compensation, "rotation compensation")
     warn_unused_options(backbone, weights=weights)
     out = Path("runs") / sc.kind if out is None else out
