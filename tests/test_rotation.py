@@ -352,7 +352,7 @@ def test_rotate_without_a_decision_fails_with_one_line_and_writes_nothing(images
     [
         (["--rotation-score", "votes"], "unknown rotation score 'votes'"),
         (["--rotation-margin", "1.5"], "rotation margin must be in [0, 1)"),
-        (["--rotation-pairs", "-3"], "rotation_pairs must be an integer >= 0"),
+        (["--rotation-pairs", "-3"], "--rotation-pairs must be an integer >= 0"),
     ],
 )
 def test_rotate_bad_rotation_options_give_one_line_errors(images, capsys, extra, needle):

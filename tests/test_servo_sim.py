@@ -612,3 +612,21 @@ def test_a_resumed_directory_compares_the_poster_by_its_content(tmp_path, capsys
     assert code == 0, err
     code, _, err = run([*argv, "--poster", str(moved)], capsys)
     assert code == 2 and "scene.poster_image:" in err
+
+
+def test_flags_reach_config_json_and_an_empty_shard_prints_no_rate(tmp_path, capsys):
+    # One pose over two shards: shard 1 has no run. Its config.json still holds every flag
+    # as given, and the summary shows no convergence rate (not "nan%").
+    out = tmp_path / "s"
+    argv = ["servo-sim", "--backbone", "dense-sift", "--refine", "local", "--no-progress"]
+    argv += ["--refine-option", "lk_window=9", "--rotation-score", "geometric"]
+    code, printed, err = run([*argv, "--poses", "1", "--shard", "1/2", "-o", str(out)], capsys)
+    assert code == 0, err
+    ctl = json.loads((out / "config.json").read_text())["controller"]["controller"]
+    assert (ctl["refine"], ctl["refine_options"], ctl["rotation_score"]) == (
+        "local",
+        {"lk_window": 9},
+        "geometric",
+    )
+    row = next(ln for ln in printed.splitlines() if ln.startswith("| vitvs"))
+    assert row.split("|")[2:4] == [" 0 ", " - "] and "nan" not in printed

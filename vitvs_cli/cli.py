@@ -220,10 +220,42 @@ def _named_as_flags(ctx: typer.Context):
         raise
 
 
-def _controller_config(**kw):
+def _front_end(backbone, size, beta, pairs, cutoff, seed, weights, layer, facet, stride) -> dict:
+    """The front-end flags match and rotate share, as ViTVSConfig fields."""
+    return dict(
+        backbone=backbone,
+        input_size=size,
+        beta=beta,
+        num_pairs=pairs,
+        cutoff=cutoff,
+        seed=seed,
+        weights=weights,
+        layer=layer,
+        facet=facet,
+        stride=stride,
+    )
+
+
+def _rotation_and_refine(ctx: typer.Context) -> dict:
+    """The rotation-compensation and refine flags servo-sim and grasp-sim share (read from
+    the command's parsed parameters), as config fields."""
+    p = ctx.params
+    return dict(
+        rotation_compensation=p["rotation_compensation"],
+        rotation_score=p["rotation_score"],
+        rotation_recheck=p["rotation_recheck"],
+        rotation_recheck_window=p["rotation_recheck_window"],
+        refine=p["refine"],
+        refine_options=_refine_options(p["refine_option"], p["refine"]),
+    )
+
+
+def _controller_config(ctx: typer.Context, front_end: dict, **kw):
+    kw = {**front_end, **kw}
     given = {k: kw.get(k) for k in ("weights", "layer", "facet")}
     kw["weights"] = _weights_arg(kw.get("weights"))
-    cfg = ViTVSConfig(**kw)  # valid first: a warning only for an otherwise good command
+    with _named_as_flags(ctx):
+        cfg = ViTVSConfig(**kw)  # valid first: a warning only for an otherwise good command
     warn_unused_options(cfg.backbone, **given)
     return cfg
 
@@ -323,22 +355,13 @@ def match(
                     f"{im.shape[1]}x{im.shape[0]}"
                 )
         depth_m = read_depth(depth, c_img.shape[:2])
-    with _named_as_flags(ctx):
-        cfg = _controller_config(
-            backbone=backbone,
-            input_size=size,
-            beta=beta,
-            num_pairs=pairs,
-            cutoff=cutoff,
-            seed=seed,
-            weights=weights,
-            layer=layer,
-            facet=facet,
-            stride=stride,
-            gain=gain,
-            refine=refine,
-            refine_options=_refine_options(refine_option, refine),
-        )
+    cfg = _controller_config(
+        ctx,
+        _front_end(backbone, size, beta, pairs, cutoff, seed, weights, layer, facet, stride),
+        gain=gain,
+        refine=refine,
+        refine_options=_refine_options(refine_option, refine),
+    )
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
@@ -504,24 +527,15 @@ def rotate(
         _check_out(rrd, (".rrd",), "--rrd")
     d_img, c_img, _, label = _load_pair(desired, current)
     dm, cm = _read_masks(desired_mask, current_mask, d_img.shape[:2], c_img.shape[:2])
-    with _named_as_flags(ctx):
-        cfg = _controller_config(
-            backbone=backbone,
-            input_size=size,
-            beta=beta,
-            num_pairs=pairs,
-            cutoff=cutoff,
-            seed=seed,
-            weights=weights,
-            layer=layer,
-            facet=facet,
-            stride=stride,
-            rotation_angles=angles,
-            rotation_score=rotation_score,
-            rotation_margin=rotation_margin,
-            rotation_pairs=rotation_pairs,
-            rotation_keep_size=rotation_keep_size,
-        )
+    cfg = _controller_config(
+        ctx,
+        _front_end(backbone, size, beta, pairs, cutoff, seed, weights, layer, facet, stride),
+        rotation_angles=angles,
+        rotation_score=rotation_score,
+        rotation_margin=rotation_margin,
+        rotation_pairs=rotation_pairs,
+        rotation_keep_size=rotation_keep_size,
+    )
     cam = Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
     res = vs.compensate_rotation(c_img, cm)
@@ -651,12 +665,7 @@ def servo_sim(
             method=method,
             backbone=backbone,
             weights=_weights_arg(weights),
-            rotation_compensation=rotation_compensation,
-            rotation_score=rotation_score,
-            rotation_recheck=rotation_recheck,
-            rotation_recheck_window=rotation_recheck_window,
-            refine=refine,
-            refine_options=_refine_options(refine_option, refine),
+            **_rotation_and_refine(ctx),
             input_size=size,
             beta=beta,
             num_pairs=pairs,
@@ -812,12 +821,7 @@ def grasp_sim(
             backbone=backbone,
             weights=_weights_arg(weights),
             mask=mask,
-            rotation_compensation=rotation_compensation,
-            rotation_score=rotation_score,
-            rotation_recheck=rotation_recheck,
-            rotation_recheck_window=rotation_recheck_window,
-            refine=refine,
-            refine_options=_refine_options(refine_option, refine),
+            **_rotation_and_refine(ctx),
             renderer=renderer,
             seed=seed,
         )

@@ -147,8 +147,9 @@ def format_table(groups: dict[str, dict]) -> str:
     )
     rows = [head]
     for label, s in groups.items():
+        rate = s["convergence_rate"]  # NaN for no runs (an empty shard): no rate, not nan%
         rows.append(
-            f"| {label} | {s['runs']} | {100 * s['convergence_rate']:.1f}% "
+            f"| {label} | {s['runs']} | {'-' if not np.isfinite(rate) else f'{100 * rate:.1f}%'} "
             f"| {ms(s['end_error_mm'], '.2f')} | {ms(s['end_error_deg'], '.3f')} "
             f"| {ms(s['ape_cm'], '.2f')} | {ms(s['ape_deg'], '.2f')} "
             f"| {ms(s['length_ratio'], '.3f')} | {ms(s['iterations'], '.0f')} |"
