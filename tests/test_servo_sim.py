@@ -580,9 +580,10 @@ def test_each_protocol_has_its_ruler_and_the_label_names_another():
 
 
 def test_a_resumed_directory_compares_the_poster_by_its_content(tmp_path, capsys):
-    # config.json records the poster file's SHA-256 beside its path: the same file moved to
-    # another folder resumes (the finished run is not run again), a changed file is refused,
-    # and a directory written before the hash was recorded resumes by the path as it did.
+    # config.json records the SHA-256 of the poster's pixels beside its path: the same image
+    # in another folder and encoded anew resumes (the finished run is not run again), a
+    # changed image is refused, and a directory written before the hash was recorded resumes
+    # by the path as it did.
     import cv2
 
     from vitvs_cli.textures import poster
@@ -600,6 +601,8 @@ def test_a_resumed_directory_compares_the_poster_by_its_content(tmp_path, capsys
     conf = json.loads((out / "config.json").read_text())
     assert len(conf["scene"]["poster_image_sha256"]) == 64
     log = (out / "runs.jsonl").read_text()
+    cv2.imwrite(str(moved), img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 0])  # other bytes
+    assert moved.read_bytes() != first.read_bytes()
     code, _, err = run([*argv, "--poster", str(moved)], capsys)
     assert code == 0, err
     assert (out / "runs.jsonl").read_text() == log  # nothing run again

@@ -130,19 +130,6 @@ def _read_text(path: Path, what: str) -> str:
         raise InputFileError(path, f"cannot read ({e})") from None
 
 
-def file_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes (an InputFileError naming the file when unreadable)."""
-    import hashlib
-
-    path = Path(path)
-    _check_exists(path)
-    try:
-        with open(path, "rb") as f:
-            return hashlib.file_digest(f, "sha256").hexdigest()
-    except OSError as e:
-        raise InputFileError(path, f"cannot read ({e.strerror or e})") from None
-
-
 def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
     """The parsed TOML file; a missing, unreadable or invalid file is an InputFileError.
     `what` names what a directory given in its place should have been ("a scene file")."""

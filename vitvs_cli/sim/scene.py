@@ -168,18 +168,22 @@ class SceneConfig:
         return read_image(self.poster_image)
 
     def poster_sha256(self) -> str | None:
-        """SHA-256 of the poster image file's bytes (None for the built-in poster): what a run
-        directory compares, so that a resumed run is refused when the file changed and accepted
-        when the same file lies elsewhere."""
+        """SHA-256 of the poster image's decoded RGB pixels and size (None for the built-in
+        poster): what a run directory compares, so that a resumed run is refused when the image
+        changed and accepted when the same image lies elsewhere or was encoded anew (another
+        PNG encoder writes other bytes for the same pixels)."""
         if self.poster_image is None:
             return None
-        from ..io import file_sha256
+        import hashlib
 
-        return file_sha256(self.poster_image)
+        rgb = np.ascontiguousarray(self.load_texture())
+        h = hashlib.sha256(f"{rgb.shape} {rgb.dtype}".encode())
+        h.update(rgb.tobytes())
+        return h.hexdigest()
 
     def to_dict(self) -> dict:
         """JSON-serialisable form (for run log headers); the poster image by its path and the
-        SHA-256 of its bytes."""
+        SHA-256 of its pixels."""
         return {
             "intrinsics": self.intrinsics.to_dict(),
             "poster_width_m": self.poster_width_m,
