@@ -92,6 +92,7 @@ def broken(tmp_path_factory, pair):
     grasp = GRASP_SCENE.read_text()
     (b / "grasp_inf.toml").write_text(_replace_key(grasp, "fx", "inf"))
     (b / "grasp_gain.toml").write_text(_replace_key(grasp, "gain", "-1"))
+    (b / "grasp_pairs.toml").write_text(_replace_key(grasp, "num_pairs", "0"))
     # run directories: one real run of pbvs, then corrupted copies
     base = b / "runs_ok"
     with pytest.raises(SystemExit) as e:
@@ -223,7 +224,13 @@ CASES = [
         "servo-refine-pairs",  # a refine option of the same name is not the flag's
         ["servo-sim", *SIFT, "--pairs", "8", "--refine-option", "num_pairs=-1", "-o", "{w}/s"],
         2,
-        "refine: num_pairs must be an integer >= 0",
+        "error: refine: num_pairs must be an integer >= 0",
+    ),
+    (
+        "servo-iterations-authors",  # the rule set that refuses it, then the flag
+        ["servo-sim", "--method", "pbvs", "--max-iterations", "40", "-o", "{w}/s"],
+        2,
+        "error: protocol authors: --max-iterations must be >= 300",
     ),
     ("servo-dt-nan", [*PBVS, "--dt", "nan"], 2, "dt"),
     ("servo-method", ["servo-sim", "--method", "nope"], 2, "nope"),
@@ -269,12 +276,20 @@ CASES = [
     ("grasp-scene-bad", ["grasp-sim", "--scene", "{b}/scene_bad.toml"], 2, "scene_bad.toml"),
     ("grasp-seed", ["grasp-sim", *SIFT, "--seed", "-1", "-o", "{w}/g"], 2, "seed"),
     ("grasp-gain-inf", ["grasp-sim", *SIFT, "--gain", "inf", "-o", "{w}/g"], 2, "--gain (lambda)"),
-    ("grasp-pairs-0", ["grasp-sim", *SIFT, "--pairs", "0", "-o", "{w}/g"], 2, "--pairs must"),
+    ("grasp-pairs-0", ["grasp-sim", *SIFT, "--pairs", "0", "-o", "{w}/g"], 2, "--pairs: must be"),
+    ("grasp-pairs-short", ["grasp-sim", *SIFT, "-k", "0", "-o", "{w}/g"], 2, "--pairs: must be"),
+    ("grasp-gain-neg", ["grasp-sim", *SIFT, "--gain", "-1", "-o", "{w}/g"], 2, "--gain: must be"),
     (
         "grasp-scene-gain",  # a scene file's value keeps the file's name for it
         ["grasp-sim", *SIFT, "--scene", "{b}/grasp_gain.toml", "-o", "{w}/g"],
         2,
-        "control.gain: must be > 0",
+        "grasp_gain.toml: control.gain: must be > 0",
+    ),
+    (
+        "grasp-scene-pairs",  # checked when the file is read, named by its key
+        ["grasp-sim", *SIFT, "--scene", "{b}/grasp_pairs.toml", "-o", "{w}/g"],
+        2,
+        "grasp_pairs.toml: features.num_pairs: must be a positive integer, got 0",
     ),
     ("grasp-shard", ["grasp-sim", *SIFT, "--shard", "x", "-o", "{w}/g"], 2, "shard"),
     ("grasp-mask", ["grasp-sim", *SIFT, "--mask", "nope", "-o", "{w}/g"], 2, "mask"),

@@ -241,7 +241,7 @@ def test_cli_other_config_in_same_dir_is_refused(tmp_path, capsys):
         (lambda f: ["--shard", "3/2"], ["--shard 3/2"]),
         (lambda f: ["--record", "some"], ["--record must be"]),
         (lambda f: ["--poses", "501"], ["--poses must be 1..500"]),
-        (lambda f: ["--pose-seed", "-1"], ["pose seed must be >= 0"]),
+        (lambda f: ["--pose-seed", "-1"], ["--pose-seed must be >= 0"]),
         (lambda f: ["--alpha", "0"], ["alpha must be in (0, 1]"]),
         (lambda f: ["--method", "vitvs", "--weights", "random"], ["timing benchmarks only"]),
         (lambda f: ["--scene", str(f / "badposter.toml")], ["nope.png"]),
@@ -432,7 +432,7 @@ def test_authors_controller_options_and_config_json(tmp_path, capsys):
     [
         (["--protocol", "gazebo"], "--protocol must be one of authors, strict"),
         (["--texture-filter", "cubic"], "--texture-filter must be one of bilinear, mipmap"),
-        (["--max-iterations", "40"], "max_iterations must be >= 300"),
+        (["--max-iterations", "40"], "protocol authors: --max-iterations must be >= 300"),
         (["--record-every", "0"], "--record-every must be an integer >= 1"),
     ],
 )
@@ -606,15 +606,22 @@ def test_a_resumed_directory_compares_the_poster_by_its_content(tmp_path, capsys
     code, _, err = run([*argv, "--poster", str(moved)], capsys)
     assert code == 0, err
     assert (out / "runs.jsonl").read_text() == log  # nothing run again
-    cv2.imwrite(str(moved), 255 - img[:, :, ::-1])
-    code, _, err = run([*argv, "--poster", str(moved)], capsys)
+    cv2.imwrite(str(first), 255 - img[:, :, ::-1])  # the same path, another image
+    code, _, err = run([*argv, "--poster", str(first)], capsys)
     assert code == 2 and "another scene configuration" in err and "poster_image_sha256" in err
+    code, _, err = run([*argv, "--poster", str(moved)], capsys)  # the first image, elsewhere
+    assert code == 0, err
     del conf["scene"]["poster_image_sha256"]  # as written before hashes were recorded
     (out / "config.json").write_text(json.dumps(conf))
-    code, _, err = run([*argv, "--poster", str(first)], capsys)
+    code, _, err = run([*argv, "--poster", str(first)], capsys)  # by the path: accepted
     assert code == 0, err
     code, _, err = run([*argv, "--poster", str(moved)], capsys)
     assert code == 2 and "scene.poster_image:" in err
+    code, _, err = run([*argv[:-2], "-o", str(tmp_path / "builtin")], capsys)
+    code, _, err = run(
+        [*argv[:-2], "-o", str(tmp_path / "builtin"), "--poster", str(first)], capsys
+    )
+    assert code == 2 and "scene.poster_image: null here" in err  # the built-in poster was run
 
 
 def test_flags_reach_config_json_and_an_empty_shard_prints_no_rate(tmp_path, capsys):

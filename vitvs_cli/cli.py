@@ -194,30 +194,43 @@ def _refine_options(items: list[str] | None, mode: str) -> dict:
 
 
 # Config fields whose flag has another name; every other field's flag is its name with dashes.
-_PARAM_OF_FIELD = {"num_pairs": "pairs", "input_size": "size", "rotation_angles": "angles"}
+_PARAM_OF_FIELD = {"num_pairs": "pairs", "input_size": "size"}
 
 
 @contextlib.contextmanager
 def _named_as_flags(ctx: typer.Context):
-    """A ConfigError about a setting the user gave as a flag names the flag (`--pairs must
-    be ...`), not the config field (`num_pairs`) that Python callers and TOML files use. Only
-    a message that starts with the field, and only for a flag given on the command line: a
-    value from a scene file keeps its file's name for it, a refine option its `refine:`."""
+    """A ConfigError about a setting the user gave as a flag names its long flag (`--pairs
+    must be ...`, also for `-k`), not the config field (`num_pairs`) or scene key
+    (`features.num_pairs:`) that Python callers and TOML files use. Only where the message
+    starts with the field or key (after a `protocol NAME: ` that says which rule set refuses
+    it), and only for a flag given on the command line: a value from a scene file keeps the
+    file's key, a refine option its `refine:`, a message about a field in mid-sentence stays
+    as it is."""
     try:
         yield
     except ConfigError as e:
         msg = str(e)
-        # "num_pairs must ..." (a config field) or "control.gain: must ..." (a scene key)
-        head = re.match(r"(?:[a-z_]+\.([a-z][a-z0-9_]*):|([a-z][a-z0-9_]*))(?= )", msg)
-        field = head and (head.group(1) or head.group(2))
+        head = _FIELD_HEAD.match(msg)
+        field = head and (head.group("key") or head.group("field"))
         name = head and _PARAM_OF_FIELD.get(field, field)
         for p in ctx.command.params if head else ():
             source = ctx.get_parameter_source(p.name)
             if p.name == name and getattr(source, "name", None) == "COMMANDLINE":
                 flag = max((o for o in p.opts if o.startswith("--")), key=len, default=None)
-                if flag:
+                if (
+                    flag
+                ):  # "control.gain: must" -> "--gain: must", "num_pairs must" -> "--pairs must"
+                    flag = (head.group("rules") or "") + flag + (":" if head.group("key") else "")
                     raise type(e)(flag + msg[head.end() :]) from None
         raise
+
+
+#: "num_pairs must ..." (a field), "control.gain: must ..." (a scene key), each possibly after
+#: "protocol authors: " (the rule set that refuses the value)
+_FIELD_HEAD = re.compile(
+    r"(?P<rules>protocol [a-z]+: )?"
+    r"(?:[a-z_]+\.(?P<key>[a-z][a-z0-9_]*):|(?P<field>[a-z][a-z0-9_]*))(?= )"
+)
 
 
 def _front_end(backbone, size, beta, pairs, cutoff, seed, weights, layer, facet, stride) -> dict:

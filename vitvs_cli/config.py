@@ -502,7 +502,7 @@ class ServoConfig(StrictConfig):
         if not self.divergence_factor > 1:
             raise ConfigError(f"divergence_factor must be > 1, got {self.divergence_factor}")
         if self.pose_seed < 0:
-            raise ConfigError(f"pose seed must be >= 0, got {self.pose_seed}")
+            raise ConfigError(f"pose_seed must be >= 0, got {self.pose_seed}")
         if self.method == "dvs":
             self.dvs  # noqa: B018 - validates
         self.stop_rules  # noqa: B018 - validates (authors: max_iterations >= 300)

@@ -324,18 +324,24 @@ HASHED_SUFFIX = "_sha256"
 def comparable(section, other=None):
     """A config.json section as two runs' configurations are compared: a file's location
     (`poster_image`) is left out where the SHA-256 of its content (`poster_image_sha256`) is
-    recorded, so the same file in another folder is the same configuration and a changed file
-    is not. With `other` (the section it is compared with), a hash that `other` lacks (a
-    directory written before hashes were recorded) is left out instead, and the location
-    compared as it was then."""
+    recorded, so the same image in another folder is the same configuration.
+
+    With `other` (the section it is compared with): the location is left out only where both
+    hold the same hash (so a changed image, or an image against none, shows its path first);
+    a hash that `other` lacks (a directory written before hashes were recorded) is left out
+    instead, and the location compared as it was then.
+    """
     if not isinstance(section, dict):
         return section
     out = dict(section)
     for key in [k for k in section if k.endswith(HASHED_SUFFIX)]:
         location = key.removesuffix(HASHED_SUFFIX)
-        if isinstance(other, dict) and key not in other:
+        if other is None:
+            if section[key] is not None:
+                out.pop(location, None)
+        elif not isinstance(other, dict) or key not in other:
             del out[key]
-        elif section[key] is not None:
+        elif section[key] is not None and other[key] == section[key]:
             out.pop(location, None)
     return out
 

@@ -394,7 +394,7 @@ def alpha_families(groups: list[ServoGroup]) -> list[tuple[str, list]]:
     """Configurations that differ only in alpha, when they hold 2+ alpha values."""
     fam: dict[str, list[ServoGroup]] = defaultdict(list)
     for g in groups:
-        cfg = {"scene": g.config["scene"], "servo": dict(g.servo)}
+        cfg = {"scene": comparable(g.config["scene"]), "servo": dict(g.servo)}
         cfg["servo"].pop("alpha", None)
         fam[json.dumps(cfg, sort_keys=True, default=str)].append(g)
     fams = [gs for gs in fam.values() if len({g.servo.get("alpha") for g in gs}) >= 2]

@@ -391,6 +391,7 @@ class GraspScene:
                 v = getattr(getattr(self, sec), k)
                 if not v > 0:
                     raise ConfigError(f"{sec}.{k}: must be > 0, got {v!r}")
+        self._check_features()
         if not self.camera.far_m > self.camera.near_m:
             raise ConfigError("camera.far_m: must be larger than camera.near_m")
         if not 0 < self.control.alpha <= 1:
@@ -411,6 +412,26 @@ class GraspScene:
         if self.kind == "box" and self.base_offset is None:
             raise ConfigError("base_offset: a box scene needs a [base_offset] section")
         check_refine_options(self.refine)
+
+    def _check_features(self) -> None:
+        """[features] as the controller will check it, named by the file's keys
+        ("features.num_pairs: must be ...")."""
+        from ...features.base import check_input_size
+        from ...features.binning import check_beta
+        from ...matching import MatchConfig
+
+        f = self.features
+        checks = {
+            "input_size": check_input_size,
+            "beta": check_beta,
+            "num_pairs": lambda n: MatchConfig(num_pairs=n),
+        }
+        for key, check in checks.items():
+            try:
+                check(getattr(f, key))
+            except ConfigError as e:
+                msg = str(e).removeprefix(f"{key} ")
+                raise ConfigError(f"features.{key}: {msg}") from None
 
     @property
     def intrinsics(self) -> Intrinsics:
