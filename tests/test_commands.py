@@ -67,3 +67,33 @@ def test_every_option_a_benchmark_script_passes_exists(path):
     used = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", path.read_text()))
     assert used, path
     assert used <= flags, sorted(used - flags)
+
+
+def test_keep_records_copies_whole_lines_of_each_run_directory(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "keep_records.sh"
+    out, dest = tmp_path / "out", tmp_path / "dest"
+    for name, logs in {
+        "a": {"runs.jsonl": b'{"run": 0}\n{"run": 1}\n{"run": 2'},  # run 2 still being written
+        "b": {"runs-shard0of2.jsonl": b'{"run": 0}\n', "runs-shard1of2.jsonl": b""},
+    }.items():
+        (out / name / "traj").mkdir(parents=True)
+        (out / name / "traj" / "run_0000.npz").write_bytes(b"x")
+        (out / name / "config.json").write_text("{}\n")
+        for log, text in logs.items():
+            (out / name / log).write_bytes(text)
+    (out / "report").mkdir()  # no config.json: not a run directory
+    done = subprocess.run(["bash", str(script), str(out), str(dest)], capture_output=True)
+    assert done.returncode == 0, done.stderr
+    assert sorted(str(p.relative_to(dest)) for p in dest.rglob("*") if p.is_file()) == [
+        "a/config.json",
+        "a/runs.jsonl",
+        "b/config.json",
+        "b/runs-shard0of2.jsonl",
+        "b/runs-shard1of2.jsonl",
+    ]
+    assert (dest / "a" / "runs.jsonl").read_bytes() == b'{"run": 0}\n{"run": 1}\n'
+    assert (dest / "b" / "runs-shard0of2.jsonl").read_bytes() == b'{"run": 0}\n'
+    bad = subprocess.run(["bash", str(script), str(tmp_path / "nope"), str(dest)])
+    assert bad.returncode == 2
