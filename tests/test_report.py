@@ -292,6 +292,24 @@ def test_rows_of_two_posters_say_which_poster(tmp_path):
     ]
 
 
+def test_rows_of_two_poster_files_are_labelled_by_path_not_hash(tmp_path):
+    cfg = ServoConfig(method="orb")
+    make_run_dir(tmp_path / "builtin", cfg, make_records(cfg))
+    d = make_run_dir(tmp_path / "photo", cfg, make_records(cfg))
+    config = json.loads((d / "config.json").read_text())
+    config["scene"] = {
+        **config["scene"],
+        "poster_image": "/d/p.png",
+        "poster_image_sha256": "9" * 64,
+    }
+    (d / "config.json").write_text(json.dumps(config))
+    groups, _ = groups_of(tmp_path)
+    assert sorted(g.label for g in groups) == [
+        "orb unperturbed [authors, bilinear] (scene.poster_image=/d/p.png)",
+        "orb unperturbed [authors, bilinear] (scene.poster_image=built-in)",
+    ]
+
+
 def test_one_poster_in_two_folders_is_one_row(tmp_path):
     # the row is the poster's content (its SHA-256), not the folder it lay in
     cfg = ServoConfig(method="orb")

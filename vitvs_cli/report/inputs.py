@@ -23,7 +23,7 @@ from pathlib import Path
 from ..errors import InputFileError, VitvsUsageError
 from ..io import read_jsonl
 from ..records import GraspTrialRecord, Record, ServoRunRecord
-from ..runs import check_record_fields, comparable
+from ..runs import HASHED_SUFFIX, check_record_fields, comparable
 
 #: servo fields that do not define a row: runs differing only in these are pooled.
 POOLED_FIELDS = ("seed",)
@@ -260,6 +260,12 @@ def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) 
             k
             for k in keys
             if len({json.dumps(items[i][1].get(k), sort_keys=True) for i in idx}) > 1
+        ]
+        # a file's content hash only where its path does not already tell the rows apart
+        diff = [
+            k
+            for k in diff
+            if not (k.endswith(HASHED_SUFFIX) and k.removesuffix(HASHED_SUFFIX) in diff)
         ]
         for i in idx:
             if diff:
