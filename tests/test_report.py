@@ -585,6 +585,14 @@ def test_a_report_from_one_kind_of_log_notes_the_missing_parts(tmp_path):
     assert all(p.stat().st_size > 0 for p in res.written)
 
 
+def test_records_without_trajectories_in_several_directories_are_one_warning(tmp_path):
+    cfgs = {"a": ServoConfig(method="orb"), "b": ServoConfig(method="akaze")}
+    dirs = [make_run_dir(tmp_path / n, c, make_records(c), traj=False) for n, c in cfgs.items()]
+    res = write_report(dirs, tmp_path / "rep", sample=1)
+    missing = [w for w in res.warnings if "without a readable traj" in w]
+    assert len(missing) == 1 and "8 run(s) in 2 run directories" in missing[0], missing
+
+
 # CLI errors ----------------------------------------------------------------------------------
 def test_missing_directory_is_a_one_line_error(tmp_path, capsys):
     code, _, err = run_cli(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "r")], capsys)

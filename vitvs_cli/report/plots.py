@@ -155,11 +155,22 @@ class _TrajCache:
         return self.cache[f]
 
     def report_missing(self) -> None:
-        for d, n in self.missing.items():
-            self.notes.append(
-                f"{d}: {n} run(s) without a readable traj/run_*.npz; left out of "
-                "the trajectory plots"
+        """One note: records without trajectories (records-only copies, assets/measured) are
+        told once, not once per directory."""
+        if len(self.missing) == 1:
+            ((d, n),) = self.missing.items()
+            where = f"{d}: {n} run(s)"
+        elif self.missing:
+            first = next(iter(self.missing))
+            where = (
+                f"{sum(self.missing.values())} run(s) in {len(self.missing)} run directories "
+                f"({first} and others)"
             )
+        else:
+            return
+        self.notes.append(
+            f"{where} without a readable traj/run_*.npz; left out of the trajectory plots"
+        )
         self.missing.clear()
 
 
