@@ -278,34 +278,19 @@ def test_configurations_are_never_averaged_but_seeds_and_copies_merge(tmp_path):
     assert any("copy" in n and "counted once" in n for n in notes)
 
 
-def test_rows_of_two_posters_say_which_poster(tmp_path):
+@pytest.mark.parametrize("sha", [None, "9" * 64], ids=["no hash (older records)", "hash"])
+def test_rows_of_two_posters_say_which_poster_by_path(tmp_path, sha):
+    # the poster's path tells the rows apart; its hash is not added to the label
     cfg = ServoConfig(method="orb")
     make_run_dir(tmp_path / "builtin", cfg, make_records(cfg))
     d = make_run_dir(tmp_path / "photo", cfg, make_records(cfg))
     config = json.loads((d / "config.json").read_text())
-    config["scene"] = {**config["scene"], "poster_image": "/data/photo.png"}
+    scene = {**config["scene"], "poster_image": "/data/photo.png"}
+    config["scene"] = scene if sha is None else {**scene, "poster_image_sha256": sha}
     (d / "config.json").write_text(json.dumps(config))
     groups, _ = groups_of(tmp_path)
     assert sorted(g.label for g in groups) == [
         "orb unperturbed [authors, bilinear] (scene.poster_image=/data/photo.png)",
-        "orb unperturbed [authors, bilinear] (scene.poster_image=built-in)",
-    ]
-
-
-def test_rows_of_two_poster_files_are_labelled_by_path_not_hash(tmp_path):
-    cfg = ServoConfig(method="orb")
-    make_run_dir(tmp_path / "builtin", cfg, make_records(cfg))
-    d = make_run_dir(tmp_path / "photo", cfg, make_records(cfg))
-    config = json.loads((d / "config.json").read_text())
-    config["scene"] = {
-        **config["scene"],
-        "poster_image": "/d/p.png",
-        "poster_image_sha256": "9" * 64,
-    }
-    (d / "config.json").write_text(json.dumps(config))
-    groups, _ = groups_of(tmp_path)
-    assert sorted(g.label for g in groups) == [
-        "orb unperturbed [authors, bilinear] (scene.poster_image=/d/p.png)",
         "orb unperturbed [authors, bilinear] (scene.poster_image=built-in)",
     ]
 
