@@ -678,3 +678,66 @@ def test_table2_splits_reference_and_unseen_instances_where_the_lines_say_so():
     rows = {(r["category"], r["instance"]): r for r in csv_rows(t["csv"])}
     assert (rows[("mug", "unseen")]["trials"], rows[("mug", "unseen")]["successes"]) == ("2", "1")
     assert "unseen" not in table2(TRIALS)["md"]  # lines without the flag: no split rows
+
+
+def grasp_dir(path: Path, trials: list[dict], seed=0, max_iterations=400, **grasp_sim) -> Path:
+    """A grasp-sim run directory: config.json (its compared sections) + trials.jsonl."""
+    path.mkdir(parents=True)
+    cfg = {
+        "scene": {"control": {"max_iterations": max_iterations, "gain": 0.6}},
+        "grasp_sim": {"backbone": "dense-sift", "mask": "depth", "refine": "none",
+                      "refine_options": {}, "seed": seed, **grasp_sim},
+        "objects": {"generator_version": 1},
+    }  # fmt: skip
+    (path / "config.json").write_text(json.dumps(cfg))
+    (path / "trials.jsonl").write_text("".join(json.dumps(t) + "\n" for t in trials))
+    return path
+
+
+def test_table2_keeps_grasp_configurations_apart_whatever_the_trial_ids(tmp_path):
+    """The same trials under --refine none and local, or another step cap, are three columns
+    (before, the second directory's trials were dropped as duplicates of the first's)."""
+    ok = [trial(0, "mug", "mug", "dense-sift", True), trial(1, "mug", "mug", "dense-sift", True)]
+    bad = [{**t, "success": False, "failure_reason": "missed"} for t in ok]
+    a = grasp_dir(tmp_path / "none", bad)
+    b = grasp_dir(tmp_path / "local", ok, refine="local", refine_options={"local_method": "lk"})
+    c = grasp_dir(tmp_path / "local800", ok[:1], max_iterations=800, refine="local",
+                  refine_options={"local_method": "lk"})  # fmt: skip
+    notes: list[str] = []
+    trials = read_trials([a / "trials.jsonl", b / "trials.jsonl", c / "trials.jsonl"], notes)
+    assert notes == [] and len(trials) == 5
+    md = table2(trials)["md"]
+    head = (
+        "| category | instance | dense-sift | dense-sift, refine local (max_iterations=400) "
+        "| dense-sift, refine local (max_iterations=800) |"
+    )
+    assert head in md
+    assert "| mug | mug | 0/2 (0%) | 2/2 (100%) | 1/1 (100%) |" in md
+    assert "| dense-sift | grasp | missed | 2 |" in md
+    assert md.count("| configuration | task | failure reason | count |") == 1
+    rows = csv_rows(table2(trials)["csv"])
+    assert {r["configuration"] for r in rows} == {
+        "dense-sift",
+        "dense-sift, refine local (max_iterations=400)",
+        "dense-sift, refine local (max_iterations=800)",
+    }
+    assert {r["backbone"] for r in rows} == {"dense-sift"}
+
+
+def test_table2_pools_copies_and_seeds_of_one_grasp_configuration(tmp_path):
+    ts = [trial(0, "mug", "mug", "dense-sift", True), trial(1, "mug", "mug", "dense-sift", False,
+                                                            "missed")]  # fmt: skip
+    a = grasp_dir(tmp_path / "a", ts)
+    b = grasp_dir(tmp_path / "copy", ts)  # the same trials again: counted once
+    c = grasp_dir(tmp_path / "seed1", ts[:1], seed=1)  # another seed: other trials, pooled
+    notes: list[str] = []
+    trials = read_trials([a / "trials.jsonl", b / "trials.jsonl", c / "trials.jsonl"], notes)
+    assert len(trials) == 3 and len(notes) == 1 and "2 duplicate" in notes[0]
+    md = table2(trials)["md"]
+    assert "| category | instance | dense-sift |" in md and "| mug | mug | 2/3 (67%) |" in md
+    # a trials file without its config.json beside a configured one of the same backbone
+    loose = tmp_path / "loose" / "trials.jsonl"
+    loose.parent.mkdir()
+    loose.write_text(json.dumps(ts[0]) + "\n")
+    md = table2(read_trials([a / "trials.jsonl", loose], []))["md"]
+    assert "| category | instance | dense-sift | dense-sift (no config.json) |" in md

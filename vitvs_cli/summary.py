@@ -180,10 +180,13 @@ def table2(trials: list[dict]) -> dict:
     trials: grasp-sim trial lines (GraspTrialRecord.READABLE fields at least; the task read
     with GraspTrialRecord.task_of, so older lines count too). Cells: successes/trials (%).
     Where the lines say `same_instance`, the reference instance is tagged and each category
-    and the whole get "unseen" (and "same instance") rows.
+    and the whole get "unseen" (and "same instance") rows. A column per backbone, or per
+    `_column` where the lines have one (report.read_trials: one per configuration).
     """
     task_of = GraspTrialRecord.task_of
-    backbones = sorted({str(t["backbone"]) for t in trials})
+    backbones = sorted({_column(t) for t in trials})
+    # the tables' column head: "backbone" while every column is just one
+    what = "backbone" if all(_column(t) == str(t["backbone"]) for t in trials) else "configuration"
     grasp = [t for t in trials if task_of(t) != "box"]
     # grasp-sim says which trials servo to the reference instance itself (the rest are unseen
     # instances, the paper's Table II); older or hand-made lines may not: then no split rows
@@ -225,7 +228,7 @@ def table2(trials: list[dict]) -> dict:
     else:
         md = ["No grasping trials (only box lifting)."]
     md += ["", "Failure reasons (grasping and box lifting, failed trials):", ""]
-    md += [row("backbone", "task", "failure reason", "count"), "|---|---|---|---|"]
+    md += [row(what, "task", "failure reason", "count"), "|---|---|---|---|"]
     any_fail = False
     for b in backbones:
         for task in GraspTrialRecord.TASKS:
@@ -237,7 +240,7 @@ def table2(trials: list[dict]) -> dict:
         md.append("| - | - | no failures | 0 |")
     md += ["", "Box lifting:", ""]
     if boxes:
-        md += ["| backbone | successes |", "|---|---|"]
+        md += [f"| {what} | successes |", "|---|---|"]
         for b in backbones:
             md.append(row(b, cell(_bb(boxes, b))))
             rows_csv.append(("box", "box", "all", b, _bb(boxes, b)))
@@ -248,7 +251,7 @@ def table2(trials: list[dict]) -> dict:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(
         ["task", "category", "instance", "backbone", "trials", "successes", "success_pct"]
-        + ["failure_reasons"]
+        + ["failure_reasons", "configuration"]
     )
     for task, cat, inst, b, ts in rows_csv:
         if not ts:
@@ -256,13 +259,18 @@ def table2(trials: list[dict]) -> dict:
         k = sum(bool(t["success"]) for t in ts)
         reasons = "; ".join(f"{r}: {c}" for r, c in sorted(_reasons(ts).items()))
         w.writerow(
-            [task_label(task), cat, inst, b, len(ts), k, csv_num(100 * k / len(ts)), reasons]
+            [task_label(task), cat, inst, str(ts[0]["backbone"]), len(ts), k]
+            + [csv_num(100 * k / len(ts)), reasons, b]
         )
     return {"md": "\n".join(md), "csv": buf.getvalue()}
 
 
-def _bb(trials: list[dict], backbone: str) -> list[dict]:
-    return [t for t in trials if str(t["backbone"]) == backbone]
+def _column(trial: dict) -> str:
+    return str(trial.get("_column") or trial["backbone"])
+
+
+def _bb(trials: list[dict], column: str) -> list[dict]:
+    return [t for t in trials if _column(t) == column]
 
 
 def _reasons(trials: list[dict]) -> dict[str, int]:

@@ -350,24 +350,108 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
     return out
 
 
+#: the sections of a grasp-sim config.json that a resumed run compares (grasp/run.py), less
+#: the seed: trials of one configuration under several seeds are pooled, as servo-sim runs are
+GRASP_CONFIG_SECTIONS = ("scene", "grasp_sim", "objects")
+
+
+def _trials_config(trials_file: Path) -> tuple[dict | None, object]:
+    """(configuration, seed) of a trials*.jsonl: the grasp-sim config.json beside it (its
+    compared sections less the seed, and the seed), or (None, None) where there is none (a
+    hand-made or copied file)."""
+    cfg = _read_config(trials_file.parent / "config.json")
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("grasp_sim"), dict):
+        return None, None
+    out = {k: comparable(cfg.get(k)) for k in GRASP_CONFIG_SECTIONS}
+    out["grasp_sim"] = {k: v for k, v in out["grasp_sim"].items() if k not in POOLED_FIELDS}
+    return out, cfg["grasp_sim"].get("seed")
+
+
+def _dotted(d: dict, prefix: str = "") -> dict:
+    """Nested dicts as one level of dotted keys ("scene.control.max_iterations"); an empty
+    dict has no keys."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_dotted(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _grasp_labels(items: list[tuple[str, dict]]) -> list[str]:
+    """Table II's column heads: the backbone, its refine mode unless `none`, and where two
+    columns still share that, each one's settings among those that differ (by their last
+    name, `max_iterations=800`; a setting a column does not have is not named)."""
+    bases = []
+    for backbone, flat in items:
+        mode = flat.get("grasp_sim.refine")
+        bases.append(backbone + (f", refine {mode}" if mode not in (None, "none") else ""))
+    out = list(bases)
+    for base in set(bases):
+        idx = [i for i, b in enumerate(bases) if b == base]
+        if len(idx) < 2:
+            continue
+        keys = sorted({k for i in idx for k in items[i][1]})
+        diff = [
+            k
+            for k in keys
+            if len({json.dumps(items[i][1].get(k), sort_keys=True) for i in idx}) > 1
+        ]
+        last = [k.rsplit(".", 1)[-1] for k in diff]
+        names = [n if last.count(n) == 1 else k for k, n in zip(diff, last, strict=True)]
+        for i in idx:
+            shown = [
+                f"{n}={_label_value(k, items[i][1][k])}"
+                for k, n in zip(diff, names, strict=True)
+                if items[i][1].get(k) is not None
+            ]
+            if shown:
+                out[i] = f"{base} ({', '.join(shown)})"
+    return out
+
+
 def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
-    """Every grasp-sim trial, a (backbone, task, category, instance, trial) counted once."""
+    """Every grasp-sim trial, a (configuration, seed, backbone, task, category, instance,
+    trial) counted once.
+
+    A file's configuration is the grasp-sim config.json beside it (`_trials_config`); trials
+    of two configurations are never merged, whatever their ids: each trial gets `_column`, its
+    backbone, with the settings that differ where two configurations share a backbone
+    (`dense-sift (grasp_sim.refine=local)`), and Table II has a column for each. A file without
+    a config.json is its backbone's column (marked "no config.json" beside a configured one).
+    """
     out, seen, dup = [], set(), 0
+    columns: dict[tuple, tuple[str, dict]] = {}
     for f in files:
+        cfg, seed = _trials_config(f)
+        key = None if cfg is None else json.dumps(cfg, sort_keys=True, default=str)
         for i, rec in read_jsonl(f, notes):
             _require_record(f, i, rec, GraspTrialRecord)
             task = GraspTrialRecord.task_of(rec)  # an older "box_lifting" is "box"
-            ident = (str(rec["backbone"]), task, str(rec["category"]), str(rec["instance"]))
-            ident += (json.dumps(rec["trial"]),)
+            backbone = str(rec["backbone"])
+            ident = (key, json.dumps(seed), backbone, task, str(rec["category"]))
+            ident += (str(rec["instance"]), json.dumps(rec["trial"]))
             if ident in seen:
                 dup += 1
                 continue
             seen.add(ident)
-            out.append({**rec, "task": task, "_file": str(f)})
+            col = (key, backbone)
+            columns.setdefault(col, (backbone, {} if cfg is None else _dotted(cfg)))
+            out.append({**rec, "task": task, "_file": str(f), "_col": col})
     if dup:
         notes.append(
-            f"{dup} duplicate grasp-sim trial(s) (same backbone, object and trial) skipped"
+            f"{dup} duplicate grasp-sim trial(s) (same configuration, seed, backbone, object "
+            "and trial) skipped"
         )
+    configured = [c for c in columns if c[0] is not None]
+    labels = dict(zip(configured, _grasp_labels([columns[c] for c in configured]), strict=True))
+    for key, backbone in columns:  # a file without config.json: its backbone, unless taken
+        if key is None:
+            taken = any(b == backbone for _, b in configured)
+            labels[key, backbone] = backbone + (" (no config.json)" if taken else "")
+    for rec in out:
+        rec["_column"] = labels[rec.pop("_col")]
     return out
 
 
