@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Keep the run records of a script's run directories in the repository (assets/measured/README.md):
-# for every directory under OUT that holds a config.json, its config.json and runs*.jsonl go to
-# DEST/<directory name>/ (no trajectories, no recordings). A run still being written is left out
+# for every directory under OUT that holds a config.json, its config.json and run records
+# (runs*.jsonl of a servo run directory, trials*.jsonl of a grasp one) go to DEST/<directory name>/ (no
+# trajectories, no recordings). A run still being written is left out
 # (a last line without its newline), so this may run beside a job that is still going.
 #
 #   bash commands/keep_records.sh OUT DEST      e.g. runs/refine assets/measured/refine
@@ -16,7 +17,7 @@ for cfg in "$out"/*/config.json; do
   t="$dest/$(basename "$d")"
   mkdir -p "$t"
   cp "$cfg" "$t/config.json"
-  for log in "$d"/runs*.jsonl; do
+  for log in "$d"/runs*.jsonl "$d"/trials*.jsonl; do
     [ -f "$log" ] || continue
     # up to the last newline: whole lines only
     keep=$(wc -c < "$log")

@@ -77,6 +77,7 @@ def test_keep_records_copies_whole_lines_of_each_run_directory(tmp_path):
     for name, logs in {
         "a": {"runs.jsonl": b'{"run": 0}\n{"run": 1}\n{"run": 2'},  # run 2 still being written
         "b": {"runs-shard0of2.jsonl": b'{"run": 0}\n', "runs-shard1of2.jsonl": b""},
+        "g": {"trials.jsonl": b'{"trial": 3000}\n{"trial": 30'},  # grasp-sim's trials
     }.items():
         (out / name / "traj").mkdir(parents=True)
         (out / name / "traj" / "run_0000.npz").write_bytes(b"x")
@@ -92,8 +93,11 @@ def test_keep_records_copies_whole_lines_of_each_run_directory(tmp_path):
         "b/config.json",
         "b/runs-shard0of2.jsonl",
         "b/runs-shard1of2.jsonl",
+        "g/config.json",
+        "g/trials.jsonl",
     ]
     assert (dest / "a" / "runs.jsonl").read_bytes() == b'{"run": 0}\n{"run": 1}\n'
     assert (dest / "b" / "runs-shard0of2.jsonl").read_bytes() == b'{"run": 0}\n'
+    assert (dest / "g" / "trials.jsonl").read_bytes() == b'{"trial": 3000}\n'
     bad = subprocess.run(["bash", str(script), str(tmp_path / "nope"), str(dest)])
     assert bad.returncode == 2

@@ -1,6 +1,7 @@
 """The stored run records behind the README's measured rows (assets/measured) read back as
-report reads them: every directory parses with no note, holds unique run ids, one
-configuration per directory, and the schema report needs."""
+report reads them: every directory parses with no note, holds unique run (trial) ids, one
+configuration per directory, the schema report needs, and the name it is stored under says
+what its config.json says."""
 
 from __future__ import annotations
 
@@ -9,10 +10,29 @@ from pathlib import Path
 
 import pytest
 
-from vitvs_cli.report.inputs import find_logs, group_runs, read_run_dir
+from vitvs_cli.report.inputs import find_logs, group_runs, read_run_dir, read_trials
 
 MEASURED = Path(__file__).resolve().parents[1] / "assets" / "measured"
 DIRS = sorted(p.parent for p in MEASURED.glob("*/*/config.json"))
+
+
+def _refine_row(name: str, cfg: dict) -> None:
+    """refine/<poster>_<perturbation>_<mode>: a servo-sim row of commands/refine_rows.sh."""
+    poster, perturb, mode = name.split("_")
+    assert cfg["controller"]["controller"]["refine"] == mode
+    assert (cfg["servo"]["perturb"] or "none") == perturb
+    assert (cfg["scene"]["poster_image"] is None) == (poster == "builtin")
+
+
+def _grasp_refine_row(name: str, cfg: dict) -> None:
+    """grasp_refine/<mode>[_<max iterations>]: grasp-sim on the reference instances."""
+    mode, *cap = name.split("_")
+    assert cfg["grasp_sim"]["refine"] == mode
+    assert cfg["scene"]["control"]["max_iterations"] == int(cap[0] if cap else 400)
+
+
+#: each collection's naming rule: a new collection says how its names read
+COLLECTIONS = {"refine": _refine_row, "grasp_refine": _grasp_refine_row}
 
 
 def test_there_are_stored_records():
@@ -21,24 +41,31 @@ def test_there_are_stored_records():
 
 @pytest.mark.parametrize("d", DIRS, ids=[f"{p.parent.name}/{p.name}" for p in DIRS])
 def test_a_stored_run_directory_reads_back(d):
-    notes: list[str] = []
-    rd = read_run_dir(d, notes)
-    assert notes == []
-    ids = [r["run"] for r in rd.records]
-    assert ids and len(ids) == len(set(ids))
-    groups = group_runs([rd], notes)
-    assert len(groups) == 1 and len(groups[0].records) == len(ids)
+    assert d.parent.name in COLLECTIONS, f"{d.parent}: no naming rule in COLLECTIONS"
     assert not list(d.glob("traj")) and not list(d.glob("rrd"))  # records only
-    # the directory name says what the row is: <poster>_<perturbation>_<mode>
-    poster, perturb, mode = d.name.split("_")
     cfg = json.loads((d / "config.json").read_text())
-    assert cfg["controller"]["controller"]["refine"] == mode
-    assert (cfg["servo"]["perturb"] or "none") == perturb
-    assert (cfg["scene"]["poster_image"] is None) == (poster == "builtin")
+    notes: list[str] = []
+    if "grasp_sim" in cfg:
+        files = sorted(d.glob("trials*.jsonl"))
+        trials = read_trials(files, notes)
+        ids = [t["trial"] for t in trials]
+        assert len({t["_column"] for t in trials}) == 1  # one configuration
+    else:
+        rd = read_run_dir(d, notes)
+        ids = [r["run"] for r in rd.records]
+        groups = group_runs([rd], notes)
+        assert len(groups) == 1 and len(groups[0].records) == len(ids)
+    assert notes == []
+    assert ids and len(ids) == len(set(ids))
+    COLLECTIONS[d.parent.name](d.name, cfg)
 
 
 def test_all_stored_rows_merge_in_one_report():
+    """Every servo directory is a row of its own, every grasp directory a column of its own."""
     notes: list[str] = []
     found = find_logs([MEASURED])
     groups = group_runs([read_run_dir(p, notes) for p in found.run_dirs], notes)
-    assert len(groups) == len(DIRS) and notes == []
+    columns = {t["_column"] for t in read_trials(found.trial_files, notes)}
+    servo = [d for d in DIRS if (d / "runs.jsonl").exists() or list(d.glob("runs-*.jsonl"))]
+    assert len(groups) == len(servo) and len(columns) == len(DIRS) - len(servo)
+    assert notes == []
