@@ -18,6 +18,7 @@ from vitvs_cli.report import (
     PAPER_TABLE1,
     find_logs,
     frame_rate_tables,
+    grasp_precision_table,
     group_runs,
     precision_table,
     read_run_dir,
@@ -532,6 +533,8 @@ def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
         "precision.csv",
         "table2.md",
         "table2.csv",
+        "grasp_precision.md",
+        "grasp_precision.csv",
         "frame_rate.md",
         "frame_rate.csv",
         "convergence.png",
@@ -741,3 +744,40 @@ def test_table2_pools_copies_and_seeds_of_one_grasp_configuration(tmp_path):
     loose.write_text(json.dumps(ts[0]) + "\n")
     md = table2(read_trials([a / "trials.jsonl", loose], []))["md"]
     assert "| category | instance | dense-sift | dense-sift (no config.json) |" in md
+
+
+def test_grasp_precision_per_column_with_the_cost_of_refinement(tmp_path):
+    def t(i, ok, tcp, cam, stop, ms):
+        return {**trial(i, "mug", "mug", "dense-sift", ok, None if ok else "missed"),
+                "grasp": {"tcp_error_mm": tcp, "tilt_deg": 1.0}, "end_error_mm": cam,
+                "servo_stop_reason": stop, "iterations": 100 + i,
+                "time_per_iteration_ms": ms}  # fmt: skip
+
+    coarse = {"features": 20.0, "matching": 10.0, "control": 0.0, "render": 50.0}
+    fine = {**coarse, "refine": 10.0}
+    a = grasp_dir(tmp_path / "none", [t(0, False, 20.0, 30.0, "settled", coarse),
+                                      t(1, True, 10.0, 10.0, "settled", coarse)])  # fmt: skip
+    b = grasp_dir(tmp_path / "local", [t(0, True, 2.0, 1.0, "settled", fine),
+                                       t(1, True, 4.0, 3.0, "max_iterations", fine),
+                                       t(2, False, None, 50.0, "lost", fine)],
+                  refine="local", refine_options={"local_method": "lk"})  # fmt: skip
+    p = grasp_precision_table(read_trials([a / "trials.jsonl", b / "trials.jsonl"], []))
+    rows = {r["column"]: r for r in csv_rows(p["csv"])}
+    none, local = rows["dense-sift"], rows["dense-sift, refine local"]
+    assert (none["trials"], none["successes"], none["settled"], none["at_cap"]) == (
+        "2",
+        "1",
+        "2",
+        "0",
+    )
+    assert (local["successes"], local["settled"], local["at_cap"], local["grasps"]) == (
+        "2", "1", "1", "2")  # fmt: skip
+    assert float(local["tcp_error_mm_median"]) == 3.0  # the executed grasps only
+    assert float(local["end_error_mm_median"]) == 3.0  # the camera: every trial
+    assert float(none["controller_ms"]) == 30.0 and float(local["controller_ms"]) == 40.0
+    assert float(local["cost"]) == pytest.approx(40 / 30, rel=1e-4) and none["cost"] == ""
+    assert float(local["own_cost"]) == pytest.approx(40 / 30, rel=1e-4) and float(none["own_cost"]) == 1
+    assert "| dense-sift, refine local | 2/3 | 1 | 1 | 3.0 / 3.0 ± 1.0 |" in p["md"]
+    # hand-made lines without the optional fields: dashes, not numbers
+    bare = grasp_precision_table([trial(0, "mug", "mug", "orb", True)])
+    assert "| orb | 1/1 | 0 | 0 | - | - | - | - | - |" in bare["md"]

@@ -23,7 +23,13 @@ from .inputs import (
     unique_labels,
 )
 from .paper import PAPER_TABLE1, PAPER_TABLE2, PaperRow, paper_match
-from .tables import frame_rate_tables, precision_table, table1, table1_vs_paper
+from .tables import (
+    frame_rate_tables,
+    grasp_precision_table,
+    precision_table,
+    table1,
+    table1_vs_paper,
+)
 
 __all__ = [
     "PAPER_TABLE1",
@@ -36,6 +42,7 @@ __all__ = [
     "ServoGroup",
     "find_logs",
     "frame_rate_tables",
+    "grasp_precision_table",
     "precision_table",
     "group_runs",
     "paper_match",

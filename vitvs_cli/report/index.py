@@ -16,6 +16,7 @@ is an error naming file and line.
 
 Outputs in --out: table1.{md,csv,tex}, precision.{md,csv} (medians, the runs within the
 precision target, time per controller stage and the cost of refinement), table2.{md,csv},
+grasp_precision.{md,csv} (per Table II column: stops, fingertip and camera error, stages, cost),
 frame_rate.{md,csv}, PNG plots
 (matplotlib, Agg) and index.md, which shows every table and plot. --with-paper adds the paper's
 Table I and II (quoted), table1_vs_paper.{md,csv} and convergence_vs_paper.png.
@@ -55,7 +56,13 @@ from .plots import (
     plot_frame_rate,
     plot_trajectories,
 )
-from .tables import frame_rate_tables, precision_table, table1, table1_vs_paper
+from .tables import (
+    frame_rate_tables,
+    grasp_precision_table,
+    precision_table,
+    table1,
+    table1_vs_paper,
+)
 
 
 @dataclass
@@ -206,6 +213,17 @@ def write_report(
         text("table2.md", "# Table II: grasp successes (successes/trials)\n\n" + t2["md"])
         text("table2.csv", t2["csv"])
         body += [t2["md"], "", "Files: [table2.md](table2.md), [table2.csv](table2.csv).\n"]
+        gp = grasp_precision_table(trials)
+        head = "# Grasp precision: final grasp-pose error, stops and time per stage\n\n"
+        text("grasp_precision.md", head + gp["md"])
+        text("grasp_precision.csv", gp["csv"])
+        body += [
+            "### Grasp precision\n",
+            gp["md"],
+            "",
+            "Files: [grasp_precision.md](grasp_precision.md), "
+            "[grasp_precision.csv](grasp_precision.csv).\n",
+        ]
     else:
         body.append("Skipped: no grasp-sim logs (trials.jsonl) among the inputs.\n")
     if with_paper:

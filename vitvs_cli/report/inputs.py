@@ -451,7 +451,9 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
             taken = any(b == backbone for _, b in configured)
             labels[key, backbone] = backbone + (" (no config.json)" if taken else "")
     for rec in out:
+        key, _ = rec["_col"]
         rec["_column"] = labels[rec.pop("_col")]
+        rec["_config"] = key  # None for a file without config.json
     return out
 
 

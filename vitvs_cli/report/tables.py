@@ -23,6 +23,7 @@ from ..summary import (
     TARGET_MM,
     csv_num,
     format_table,
+    median_mean_std,
     precision_summary,
     summarize,
 )
@@ -209,6 +210,113 @@ def precision_table(groups: list[ServoGroup]) -> dict:
         "the machines the runs ran on)."
     )
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
+
+
+def _coarse_trials_key(key: str | None) -> str | None:
+    """A grasp configuration key (report.read_trials' `_config`) with --refine none; None for
+    a configuration without refinement or a file without config.json."""
+    if key is None:
+        return None
+    cfg = json.loads(key)
+    gs = cfg.get("grasp_sim") or {}
+    if gs.get("refine") in (None, "none"):
+        return None
+    cfg["grasp_sim"] = {**gs, "refine": "none", "refine_options": {}}
+    return json.dumps(cfg, sort_keys=True, default=str)
+
+
+def _trial_controller_ms(t: dict) -> float | None:
+    """A trial's controller time per iteration: the sum of its CONTROLLER_STAGES (ms)."""
+    times = t.get("time_per_iteration_ms") or {}
+    if not any(times.get(k) is not None for k in CONTROLLER_STAGES):
+        return None
+    return float(sum(times.get(k) or 0.0 for k in CONTROLLER_STAGES))
+
+
+def grasp_precision_table(trials: list[dict]) -> dict:
+    """{"md", "csv"}: per Table II column (report.read_trials' `_column`), the successes, how
+    the servo stopped, the final grasp-pose error (fingertips and tilt over the executed
+    grasps), the camera's end error and the controller's time per stage; "cost" is a refined
+    column's controller time over that of the same configuration with --refine none, where
+    that column is among the inputs. Older lines without a field give "-"."""
+    cols: dict[str, list[dict]] = {}
+    keys: dict[str, str | None] = {}
+    for t in trials:
+        c = str(t.get("_column") or t["backbone"])
+        cols.setdefault(c, []).append(t)
+        keys.setdefault(c, t.get("_config"))
+    ctl = {c: _median([_trial_controller_ms(t) for t in ts]) for c, ts in cols.items()}
+    by_key = {k: c for c, k in keys.items() if k is not None}
+    stage_cols = " | ".join(f"{k} ms" for k in CONTROLLER_STAGES)
+    md = [
+        "| column | successes | settled | at the cap | fingertips mm | tilt ° | camera end mm | "
+        f"iterations | controller ms | {stage_cols} | cost | own cost |",
+        "|---" * (11 + len(CONTROLLER_STAGES)) + "|",
+    ]
+    header = ["column", "trials", "successes", "settled", "at_cap", "grasps"]
+    for k in ("tcp_error_mm", "tilt_deg", "end_error_mm", "iterations"):
+        header += [f"{k}_median", f"{k}_mean", f"{k}_std"]
+    header += ["controller_ms"] + [f"{k}_ms" for k in CONTROLLER_STAGES] + ["cost", "own_cost"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for c, ts in cols.items():
+        grasps = [t.get("grasp") or {} for t in ts]
+        executed = [g for g in grasps if g.get("tcp_error_mm") is not None]
+        tcp = median_mean_std(g["tcp_error_mm"] for g in executed)
+        tilt = median_mean_std(g.get("tilt_deg") for g in executed)
+        cam = median_mean_std(t.get("end_error_mm") for t in ts)
+        its = median_mean_std(t.get("iterations") for t in ts)
+        stops = [t.get("servo_stop_reason") for t in ts]
+        settled, at_cap = stops.count("settled"), stops.count("max_iterations")
+        ok = sum(bool(t["success"]) for t in ts)
+        times = [t.get("time_per_iteration_ms") or {} for t in ts]
+        stages = {k: _median([tm.get(k, 0.0) if tm else None for tm in times])
+                  for k in CONTROLLER_STAGES}  # fmt: skip
+        base = by_key.get(_coarse_trials_key(keys[c]) or "")
+        cost = ctl[c] / ctl[base] if base is not None and ctl[base] else float("nan")
+        own = _median([_own_cost(t) for t in ts])
+
+        def ms(v: float) -> str:
+            return "-" if not np.isfinite(v) else f"{v:.1f}"
+
+        md.append(
+            f"| {c} | {ok}/{len(ts)} | {settled} | {at_cap} | {_mms(tcp, 1)} | "
+            f"{_mms(tilt, 1)} | {_mms(cam, 1)} | {_mms(its, 0)} | {ms(ctl[c])} | "
+            + " | ".join(ms(stages[k]) for k in CONTROLLER_STAGES)
+            + f" | {'-' if not np.isfinite(cost) else f'{cost:.2f}x'}"
+            + f" | {'-' if not np.isfinite(own) else f'{own:.2f}x'} |"
+        )
+        row = [c, len(ts), ok, settled, at_cap, len(executed)]
+        for v in (tcp, tilt, cam, its):
+            row += [csv_num(x) for x in v]
+        row += [csv_num(ctl[c])] + [csv_num(stages[k]) for k in CONTROLLER_STAGES]
+        w.writerow(row + [csv_num(cost), csv_num(own)])
+    note = (
+        "\n\nsettled / at the cap: how the servo stopped (the rest lost the object or "
+        "diverged). Fingertips and tilt: the executed grasps' error against the stored grasp "
+        "on the object's true pose; camera end: the camera's distance from its goal pose at "
+        "the servo's stop, all trials; median / mean ± std (population). Controller and "
+        "stages: median over the trials of each trial's mean time per iteration (a stage a "
+        "trial does not have counts 0). cost: the controller time over that of the same "
+        "configuration with --refine none, where that column is among the inputs (timings "
+        "from the machines the trials ran on); own cost: the same trials' controller time "
+        "over it less the refine stage (median over the trials), which a busy machine shifts "
+        "less."
+    )
+    return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
+
+
+def _own_cost(t: dict) -> float | None:
+    """A trial's controller time over the same step without its refine stage."""
+    total = _trial_controller_ms(t)
+    refine = (t.get("time_per_iteration_ms") or {}).get("refine") or 0.0
+    return None if total is None or total - refine <= 0 else total / (total - refine)
+
+
+def _median(xs) -> float:
+    a = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.median(a)) if a else float("nan")
 
 
 def _tex_escape(s: str) -> str:
