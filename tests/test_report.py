@@ -683,11 +683,13 @@ def test_table2_splits_reference_and_unseen_instances_where_the_lines_say_so():
     assert "unseen" not in table2(TRIALS)["md"]  # lines without the flag: no split rows
 
 
-def grasp_dir(path: Path, trials: list[dict], seed=0, max_iterations=400, **grasp_sim) -> Path:
+def grasp_dir(
+    path: Path, trials: list[dict], seed=0, max_iterations=400, kind="grasp", **grasp_sim
+) -> Path:
     """A grasp-sim run directory: config.json (its compared sections) + trials.jsonl."""
     path.mkdir(parents=True)
     cfg = {
-        "scene": {"control": {"max_iterations": max_iterations, "gain": 0.6}},
+        "scene": {"kind": kind, "control": {"max_iterations": max_iterations, "gain": 0.6}},
         "grasp_sim": {"backbone": "dense-sift", "mask": "depth", "refine": "none",
                       "refine_options": {}, "seed": seed, **grasp_sim},
         "objects": {"generator_version": 1},
@@ -706,10 +708,15 @@ def test_table2_keeps_grasp_configurations_apart_whatever_the_trial_ids(tmp_path
     b = grasp_dir(tmp_path / "local", ok, refine="local", refine_options={"local_method": "lk"})
     c = grasp_dir(tmp_path / "local800", ok[:1], max_iterations=800, refine="local",
                   refine_options={"local_method": "lk"})  # fmt: skip
+    # box lifting with the same method: another task, the same column (as the paper's table)
+    box = [{**trial(0, "box", "box", "dense-sift", True), "task": "box"}]
+    d = grasp_dir(tmp_path / "box", box, max_iterations=300, kind="box")
     notes: list[str] = []
-    trials = read_trials([a / "trials.jsonl", b / "trials.jsonl", c / "trials.jsonl"], notes)
-    assert notes == [] and len(trials) == 5
+    files = [a / "trials.jsonl", b / "trials.jsonl", c / "trials.jsonl", d / "trials.jsonl"]
+    trials = read_trials(files, notes)
+    assert notes == [] and len(trials) == 6
     md = table2(trials)["md"]
+    assert "| dense-sift | 1/1 (100%) |" in md  # box lifting, in the refine-none column
     head = (
         "| category | instance | dense-sift | dense-sift, refine local (max_iterations=400) "
         "| dense-sift, refine local (max_iterations=800) |"
@@ -776,7 +783,10 @@ def test_grasp_precision_per_column_with_the_cost_of_refinement(tmp_path):
     assert float(local["end_error_mm_median"]) == 3.0  # the camera: every trial
     assert float(none["controller_ms"]) == 30.0 and float(local["controller_ms"]) == 40.0
     assert float(local["cost"]) == pytest.approx(40 / 30, rel=1e-4) and none["cost"] == ""
-    assert float(local["own_cost"]) == pytest.approx(40 / 30, rel=1e-4) and float(none["own_cost"]) == 1
+    assert (
+        float(local["own_cost"]) == pytest.approx(40 / 30, rel=1e-4)
+        and float(none["own_cost"]) == 1
+    )
     assert "| dense-sift, refine local | 2/3 | 1 | 1 | 3.0 / 3.0 ± 1.0 |" in p["md"]
     # hand-made lines without the optional fields: dashes, not numbers
     bare = grasp_precision_table([trial(0, "mug", "mug", "orb", True)])

@@ -380,16 +380,21 @@ def _dotted(d: dict, prefix: str = "") -> dict:
 
 
 def _grasp_labels(items: list[tuple[str, dict]]) -> list[str]:
-    """Table II's column heads: the backbone, its refine mode unless `none`, and where two
-    columns still share that, each one's settings among those that differ (by their last
-    name, `max_iterations=800`; a setting a column does not have is not named)."""
+    """Table II's column heads for configurations (backbone, dotted config): the backbone and
+    its refine mode unless `none`; configurations of one task (the scene's kind) that share
+    that get, each, the settings among them that differ (by their last name,
+    `max_iterations=800`; a setting a configuration does not have is not named). Equal heads
+    are one column: a grasp and a box configuration of one method share it, as the paper's
+    Table II has them."""
     bases = []
     for backbone, flat in items:
         mode = flat.get("grasp_sim.refine")
         bases.append(backbone + (f", refine {mode}" if mode not in (None, "none") else ""))
     out = list(bases)
-    for base in set(bases):
-        idx = [i for i, b in enumerate(bases) if b == base]
+    by_task: dict[tuple, list[int]] = defaultdict(list)
+    for i, (base, (_, flat)) in enumerate(zip(bases, items, strict=True)):
+        by_task[base, flat.get("scene.kind")].append(i)
+    for idx in by_task.values():
         if len(idx) < 2:
             continue
         keys = sorted({k for i in idx for k in items[i][1]})
@@ -407,7 +412,7 @@ def _grasp_labels(items: list[tuple[str, dict]]) -> list[str]:
                 if items[i][1].get(k) is not None
             ]
             if shown:
-                out[i] = f"{base} ({', '.join(shown)})"
+                out[i] = f"{bases[i]} ({', '.join(shown)})"
     return out
 
 
@@ -416,10 +421,11 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
     trial) counted once.
 
     A file's configuration is the grasp-sim config.json beside it (`_trials_config`); trials
-    of two configurations are never merged, whatever their ids: each trial gets `_column`, its
-    backbone, with the settings that differ where two configurations share a backbone
-    (`dense-sift (grasp_sim.refine=local)`), and Table II has a column for each. A file without
-    a config.json is its backbone's column (marked "no config.json" beside a configured one).
+    of two configurations of one task are never merged, whatever their ids: each trial gets
+    `_column` (`_grasp_labels`: `dense-sift, refine local (max_iterations=800)`), Table II has
+    a column for each, and a grasp and a box configuration of one method share one. A file
+    without a config.json is its backbone's column (marked "no config.json" beside a
+    configured one).
     """
     out, seen, dup = [], set(), 0
     columns: dict[tuple, tuple[str, dict]] = {}
@@ -448,7 +454,7 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
     labels = dict(zip(configured, _grasp_labels([columns[c] for c in configured]), strict=True))
     for key, backbone in columns:  # a file without config.json: its backbone, unless taken
         if key is None:
-            taken = any(b == backbone for _, b in configured)
+            taken = backbone in {labels[c] for c in configured}
             labels[key, backbone] = backbone + (" (no config.json)" if taken else "")
     for rec in out:
         key, _ = rec["_col"]
