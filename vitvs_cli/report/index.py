@@ -102,6 +102,14 @@ def write_report(
             tmp.write_text(s if s.endswith("\n") else s + "\n")
         written.append(out / name)
 
+    def tables(name: str, title: str, t: dict, level: str = "##", note: str = "") -> list[str]:
+        """Write out/name.md (titled) and out/name.csv from t ({"md", "csv"}); their
+        index.md section."""
+        text(f"{name}.md", f"# {title}\n\n" + t["md"])
+        text(f"{name}.csv", t["csv"])
+        files = f"Files: [{name}.md]({name}.md), [{name}.csv]({name}.csv).{note}\n"
+        return [f"{level} {title}\n", t["md"], "", files]
+
     def figure(title: str, name: str, fn, *args) -> list[str]:
         """Draw one plot into out/name; its index.md section."""
         written.append(fn(*args, out / name))
@@ -142,28 +150,12 @@ def write_report(
             "[table1.tex](table1.tex). One row per configuration (config.json's scene and "
             f"servo settings except {', '.join(POOLED_FIELDS)}, which is pooled).\n",
         ]
-        pt = precision_table(groups)
-        text("precision.md", "# Precision: medians, the target and time per stage\n\n" + pt["md"])
-        text("precision.csv", pt["csv"])
-        body += [
-            "## Precision: medians, the target and time per stage\n",
-            pt["md"],
-            "",
-            "Files: [precision.md](precision.md), [precision.csv](precision.csv).\n",
-        ]
+        title = "Precision: medians, the target and time per stage"
+        body += tables("precision", title, precision_table(groups))
         s = t1["summaries"]
         if with_paper:
-            vs = table1_vs_paper(groups, s)
-            head = "# Table I: ours beside the paper's\n\n"
-            text("table1_vs_paper.md", head + vs["md"])
-            text("table1_vs_paper.csv", vs["csv"])
-            body += [
-                "## Table I: ours beside the paper's\n",
-                vs["md"],
-                "",
-                "Files: [table1_vs_paper.md](table1_vs_paper.md), "
-                "[table1_vs_paper.csv](table1_vs_paper.csv).\n",
-            ]
+            title = "Table I: ours beside the paper's"
+            body += tables("table1_vs_paper", title, table1_vs_paper(groups, s))
             labels = {g.label: f"{g.label} (n={len(g.records)})" for g in groups}
             body += figure(
                 "Convergence per method, ours beside the paper's",
@@ -209,21 +201,10 @@ def write_report(
     # Table II
     body.append("## Table II: grasping and box lifting\n")
     if trials:
-        t2 = table2(trials)
-        text("table2.md", "# Table II: grasp successes (successes/trials)\n\n" + t2["md"])
-        text("table2.csv", t2["csv"])
-        body += [t2["md"], "", "Files: [table2.md](table2.md), [table2.csv](table2.csv).\n"]
-        gp = grasp_precision_table(trials)
-        head = "# Grasp precision: final grasp-pose error, stops and time per stage\n\n"
-        text("grasp_precision.md", head + gp["md"])
-        text("grasp_precision.csv", gp["csv"])
-        body += [
-            "### Grasp precision\n",
-            gp["md"],
-            "",
-            "Files: [grasp_precision.md](grasp_precision.md), "
-            "[grasp_precision.csv](grasp_precision.csv).\n",
-        ]
+        t2 = tables("table2", "Table II: grasp successes (successes/trials)", table2(trials))
+        body += t2[1:]  # under the section's own heading
+        title = "Grasp precision: final grasp-pose error, stops and time per stage"
+        body += tables("grasp_precision", title, grasp_precision_table(trials), level="###")
     else:
         body.append("Skipped: no grasp-sim logs (trials.jsonl) among the inputs.\n")
     if with_paper:
