@@ -571,6 +571,11 @@ def test_a_report_from_one_kind_of_log_notes_the_missing_parts(tmp_path):
     assert "α sweep (paper Fig. 5)\n\nSkipped" in index
     assert any("4 run(s) without a readable traj" in w for w in res.warnings)
     assert all(p.stat().st_size > 0 for p in res.written)
+    # no trajectories at all: no empty plots, a line that says why
+    assert "### Errors vs iteration\n\nSkipped, as the camera trajectories: no traj/" in index
+    names = {p.name for p in res.written}
+    assert "errors_vs_iteration.png" not in names
+    assert not any(n.startswith("trajectories_") for n in names)
 
 
 def test_records_without_trajectories_in_several_directories_are_one_warning(tmp_path):

@@ -170,9 +170,25 @@ def write_report(
             "Convergence rate", "convergence.png", plot_convergence, groups, s, with_paper
         )
         body += figure("End-error distributions", "end_errors.png", plot_end_errors, groups)
-        body += figure(
-            "Errors vs iteration", "errors_vs_iteration.png", plot_error_vs_iteration, groups, trajs
-        )
+        # records-only copies (assets/measured) have no traj/: say so instead of empty plots
+        has_traj = any(any((Path(d) / "traj").glob("run_*.npz")) for g in groups for d in g.dirs)
+        if has_traj:
+            body += figure(
+                "Errors vs iteration",
+                "errors_vs_iteration.png",
+                plot_error_vs_iteration,
+                groups,
+                trajs,
+            )
+        else:
+            body.append(
+                "### Errors vs iteration\n\nSkipped, as the camera trajectories: no "
+                "traj/run_*.npz beside these runs (run records only, e.g. a copy in "
+                "assets/measured).\n"
+            )
+            for g in groups:
+                for r in g.records:
+                    trajs.missing[r["_dir"]] += 1
         body += figure(
             "Convergence vs initial rotation error",
             "convergence_vs_rotation.png",
@@ -188,7 +204,7 @@ def write_report(
                 "### α sweep (paper Fig. 5)\n\nSkipped: no configuration was run at several "
                 f"α values (α in the logs: {', '.join(map(_fmt_value, alphas))}).\n"
             )
-        for i, g in enumerate(groups if sample > 0 else [], 1):
+        for i, g in enumerate(groups if sample > 0 and has_traj else [], 1):
             name = f"trajectories_{i:02d}_{_slug(g.label)}.png"
             title = f"Camera trajectories: {g.label}"
             body += figure(title, name, plot_trajectories, g, trajs, sample)
