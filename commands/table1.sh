@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # The paper's Table I: servo-sim for every method, unperturbed and perturbed, then the report.
 #   [POSES=500] [WORKERS=1] [OUT=runs/table1] [PERTURB=authors] [WEIGHTS=FILE|DIR] [VITVS=vitvs] \
-#     [PROTOCOL=authors|strict] [FILTER=bilinear|mipmap] bash commands/table1.sh [servo-sim options]
-# Methods: pbvs (the ideal reference; unperturbed only: it does not look at the poster), dvs,
-# sift, orb, akaze, and vitvs (DINOv2 ViT-S/14, the paper's method: --refine none) when its
-# weights are there: $WEIGHTS, or the
+#     [PROTOCOL=authors|strict] [FILTER=bilinear|mipmap] [METHODS="sift orb"] \
+#     [CONDITIONS="none authors clipped"] bash commands/table1.sh [servo-sim options]
+# Methods (METHODS, default all): pbvs (the ideal reference; unperturbed only: it does not look
+# at the poster), dvs, sift, orb, akaze, and vitvs (DINOv2 ViT-S/14, the paper's method: --refine
+# none) when its weights are there: $WEIGHTS, or the
 # torch hub cache (`vitvs weights where`). Without them the vitvs rows are skipped, saying so;
-# nothing is downloaded. Each configuration gets its own run directory
+# nothing is downloaded. Conditions (CONDITIONS, default "none $PERTURB"): none = unperturbed,
+# authors / clipped = --perturb MODE. Each configuration gets its own run directory
 # $OUT/<method>-<unperturbed|perturbed-MODE>-<protocol>-<filter>;
 # running again resumes (finished runs are skipped). Then:
 #   vitvs report $OUT --out $OUT/report --with-paper
@@ -19,10 +21,26 @@ PERTURB=${PERTURB:-authors}
 VITVS=${VITVS:-.venv/bin/vitvs}
 PROTOCOL=${PROTOCOL:-authors}
 FILTER=${FILTER:-bilinear}
+CONDITIONS=${CONDITIONS:-none $PERTURB}
+for p in $CONDITIONS; do
+  case $p in none | authors | clipped) ;;
+  *) echo "table1: CONDITIONS: unknown condition $p (none authors clipped)" >&2; exit 2 ;;
+  esac
+done
 
-methods="pbvs dvs sift orb akaze"
+want_vitvs=no
+methods=""
+for m in ${METHODS:-pbvs dvs sift orb akaze vitvs}; do
+  case $m in
+  vitvs) want_vitvs=yes ;;
+  pbvs | dvs | sift | orb | akaze) methods="$methods $m" ;;
+  *) echo "table1: METHODS: unknown method $m (pbvs dvs sift orb akaze vitvs)" >&2; exit 2 ;;
+  esac
+done
 vitvs_opts=()
-if [ -n "${WEIGHTS:-}" ]; then
+if [ "$want_vitvs" = no ]; then
+  :  # no vitvs row asked for: no weights needed
+elif [ -n "${WEIGHTS:-}" ]; then
   if [ ! -e "$WEIGHTS" ]; then
     echo "table1: WEIGHTS=$WEIGHTS does not exist" >&2
     exit 2
@@ -42,7 +60,7 @@ fi
 
 failed=()
 for m in $methods; do
-  for p in none "$PERTURB"; do
+  for p in $CONDITIONS; do
     [ "$m" = pbvs ] && [ "$p" != none ] && continue
     cond=$([ "$p" = none ] && echo unperturbed || echo "perturbed-$p")
     dir="$OUT/$m-$cond-$PROTOCOL-$FILTER"

@@ -101,3 +101,57 @@ def test_keep_records_copies_whole_lines_of_each_run_directory(tmp_path):
     assert (dest / "g" / "trials.jsonl").read_bytes() == b'{"trial": 3000}\n'
     bad = subprocess.run(["bash", str(script), str(tmp_path / "nope"), str(dest)])
     assert bad.returncode == 2
+
+
+def _fake_vitvs(tmp_path: Path, weights: str = "missing") -> Path:
+    """A stand-in for the vitvs command that logs its arguments, one call per line."""
+    fake = tmp_path / "vitvs"
+    fake.write_text(
+        "#!/usr/bin/env bash\n"
+        f'echo "$*" >> {tmp_path}/calls\n'
+        f'[ "$1 $2" = "weights where" ] && echo "{weights} dinov2_vits14"\n'
+        "exit 0\n"
+    )
+    fake.chmod(0o755)
+    return fake
+
+
+def test_table1_runs_the_methods_and_conditions_asked_for(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "table1.sh"
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "OUT": "o"}
+    env |= {"METHODS": "orb pbvs", "CONDITIONS": "authors none clipped", "POSES": "3"}
+    done = subprocess.run(["bash", str(script)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    calls = (tmp_path / "calls").read_text().splitlines()
+    rows = [c.split(" -o ")[1].split()[0] for c in calls if c.startswith("servo-sim")]
+    # pbvs does not look at the poster: unperturbed only; no weights asked for or looked up
+    assert rows == [
+        "o/orb-perturbed-authors-authors-bilinear",
+        "o/orb-unperturbed-authors-bilinear",
+        "o/orb-perturbed-clipped-authors-bilinear",
+        "o/pbvs-unperturbed-authors-bilinear",
+    ]
+    assert not any(c.startswith("weights") for c in calls)
+    assert "--perturb clipped" in calls[2] and "--poses 3" in calls[2]
+    assert calls[-1].startswith("report o")
+
+
+def test_table1_skips_vitvs_rows_without_weights_and_refuses_unknown_names(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "table1.sh"
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "OUT": "o"}
+    done = subprocess.run(
+        ["bash", str(script)], env=env | {"METHODS": "vitvs dvs"}, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert "skipping the vitvs rows" in done.stderr
+    calls = (tmp_path / "calls").read_text()
+    assert "--method dvs" in calls and "--method vitvs" not in calls
+    for var, value in (("METHODS", "orb brisk"), ("CONDITIONS", "none wrapped")):
+        bad = subprocess.run(
+            ["bash", str(script)], env=env | {var: value}, capture_output=True, text=True
+        )
+        assert bad.returncode == 2 and value.split()[1] in bad.stderr

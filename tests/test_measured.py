@@ -31,8 +31,21 @@ def _grasp_refine_row(name: str, cfg: dict) -> None:
     assert cfg["scene"]["control"]["max_iterations"] == int(cap[0] if cap else 400)
 
 
+def _table1_row(name: str, cfg: dict) -> None:
+    """table1/<poster>_<method>-<unperturbed|perturbed-MODE>-<protocol>-<filter>: a servo-sim
+    row of commands/table1.sh (its directory name, with the poster in front)."""
+    poster, row = name.split("_", 1)
+    method, *cond, protocol, texture_filter = row.split("-")
+    servo = cfg["servo"]
+    assert servo["method"] == method
+    assert cond == (["perturbed", servo["perturb"]] if servo["perturb"] else ["unperturbed"])
+    assert servo["protocol"] == cfg["protocol"]["protocol"] == protocol
+    assert servo["texture_filter"] == texture_filter
+    assert (cfg["scene"]["poster_image"] is None) == (poster == "builtin")
+
+
 #: each collection's naming rule: a new collection says how its names read
-COLLECTIONS = {"refine": _refine_row, "grasp_refine": _grasp_refine_row}
+COLLECTIONS = {"refine": _refine_row, "grasp_refine": _grasp_refine_row, "table1": _table1_row}
 
 
 def test_there_are_stored_records():
