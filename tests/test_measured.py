@@ -17,8 +17,11 @@ DIRS = sorted(p.parent for p in MEASURED.glob("*/*/config.json"))
 
 
 def _refine_row(name: str, cfg: dict) -> None:
-    """refine/<poster>_<perturbation>_<mode>: a servo-sim row of commands/refine_rows.sh."""
-    poster, perturb, mode = name.split("_")
+    """refine/<poster>_<perturbation>_<mode>[_fine]: a servo-sim row of
+    commands/refine_rows.sh (_fine: with --rotation-fine)."""
+    poster, perturb, mode, *tag = name.split("_")
+    assert tag in ([], ["fine"])
+    assert cfg["servo"].get("rotation_fine", False) == (tag == ["fine"])
     assert cfg["controller"]["controller"]["refine"] == mode
     assert (cfg["servo"]["perturb"] or "none") == perturb
     assert (cfg["scene"]["poster_image"] is None) == (poster == "builtin")

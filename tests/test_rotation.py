@@ -63,6 +63,8 @@ def test_true_angle_wins(dense_sift, name):
 # ---- scores, margin rule, no decision (issue 16) -------------------------------------------
 import json  # noqa: E402
 
+from vitvs_cli.config import ViTVSConfig  # noqa: E402
+from vitvs_cli.errors import ConfigError  # noqa: E402
 from vitvs_cli.features.sparse import SparseMatcher  # noqa: E402
 from vitvs_cli.matching import Correspondences, MatchConfig, match_descriptors  # noqa: E402
 from vitvs_cli.rotation import (  # noqa: E402
@@ -72,6 +74,7 @@ from vitvs_cli.rotation import (  # noqa: E402
     RotationResult,
     RotationUndecidedError,
     SparseCandidates,
+    fine_roll,
     fit_similarity,
     paper_score,
 )
@@ -133,6 +136,58 @@ def test_geometric_recovers_each_quarter_turn_plus_residual_orb(scene):
             assert res.decided and res.angle_deg == true, (scene, true, residual, res.scores)
             # the fitted similarity of the winner is the residual roll left to the servo
             assert res.candidates[true].fit_angle_deg == pytest.approx(residual, abs=2.0)
+
+
+@pytest.mark.parametrize("scene", list(SCENES))
+def test_fine_roll_recovers_the_residual_the_quarter_turn_leaves(dense_matchers, scene):
+    desired = SCENES[scene]
+    for true, residual in ((90.0, 20.0), (0.0, -12.0), (180.0, 5.0)):
+        cfg = RotationConfig(fine=True)
+        res = compensate_rotation(
+            dense_matchers[scene], _turned(desired, true, residual), config=cfg
+        )
+        assert res.decided and res.angle_deg == true, (scene, true, residual, res.scores)
+        f = res.fine
+        assert f["kept"] and f["steps"][0]["pairs"] == res.pairs[true], f
+        assert f["steps"][0]["inliers"] >= cfg.min_inliers
+        # within a few degrees (on the photo the fit's consensus is the cup, which looks the
+        # same at every roll: there it stops at the search step's 15 deg)
+        assert f["residual_deg"] == pytest.approx(residual, abs=5.5), (scene, true, f)
+        assert res.roll_deg == true + f["residual_deg"]
+        assert res.to_dict()["roll_deg"] == res.roll_deg and res.to_dict()["fine"] == f
+    # without it: the quarter turn alone, and the record says there was no fine roll
+    res = compensate_rotation(dense_matchers["poster"], _turned(desired, 90.0, 20.0))
+    assert res.fine is None and res.roll_deg == res.angle_deg and "fine" not in res.to_dict()
+
+
+def test_a_fine_roll_whose_view_does_not_score_higher_is_not_kept(dense_matchers):
+    d = SCENES["poster"]
+    m = dense_matchers["poster"]
+    pairs = compensate_rotation(m, d).matches[0.0]
+    cfg = RotationConfig(fine=True)
+    # pairs scrambled: no similarity has enough inliers, nothing is tried
+    rng = np.random.default_rng(0)
+    junk = Correspondences(pairs.desired_px, rng.permutation(pairs.current_px), pairs.similarity)
+    f = fine_roll(m, d, 0.0, junk, cfg, 90.0)
+    assert not f["kept"] and f["residual_deg"] == 0.0 and f["steps"][0]["fit_deg"] is None
+    # the pairs of the exact view, turned by 10 deg: the fit says 10, but the view rolled by
+    # it scores lower than the exact one, so it is not kept
+    c, s_ = np.cos(np.deg2rad(10.0)), np.sin(np.deg2rad(10.0))
+    centre = np.array([d.shape[1], d.shape[0]]) / 2.0
+    turned = (pairs.current_px - centre) @ np.array([[c, -s_], [s_, c]]).T + centre
+    f = fine_roll(m, d, 0.0, Correspondences(pairs.desired_px, turned, pairs.similarity), cfg, 90.0)
+    step = f["steps"][0]
+    assert abs(step["fit_deg"]) == pytest.approx(10.0, abs=0.5) and step["score"] < f["score"]
+    assert not f["kept"] and f["residual_deg"] == 0.0
+
+
+def test_fine_roll_options_are_checked():
+    with pytest.raises(ConfigError, match="fine_threshold"):
+        RotationConfig(fine=True, fine_threshold=0.0)
+    with pytest.raises(ConfigError, match="fine_steps"):
+        RotationConfig(fine=True, fine_steps=0)
+    with pytest.raises(ConfigError, match="rotation_fine"):
+        ViTVSConfig(rotation_fine="yes")
 
 
 def test_orb_is_rotation_invariant_so_paper_and_buddies_cannot_decide():

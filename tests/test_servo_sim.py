@@ -640,3 +640,60 @@ def test_flags_reach_config_json_and_an_empty_shard_prints_no_rate(tmp_path, cap
     )
     row = next(ln for ln in printed.splitlines() if ln.startswith("| vitvs"))
     assert row.split("|")[2:4] == [" 0 ", " - "] and "nan" not in printed
+
+
+def test_a_directory_written_before_an_option_existed_resumes_and_reports_as_one_row(
+    tmp_path, capsys
+):
+    """config.ADDED_OPTIONS: a config.json without an option added since (here the fine roll)
+    ran with its old behaviour, so it resumes, merges in report, and is refused only when the
+    option is asked for."""
+    from vitvs_cli.config import ADDED_OPTIONS
+    from vitvs_cli.report.inputs import group_runs, read_run_dir
+
+    out = tmp_path / "old"
+    args = ["servo-sim", "--method", "pbvs", "--poses", "1", "-o", str(out)]
+    assert run(args, capsys)[0] == 0
+    cfg_file = out / "config.json"
+    conf = json.loads(cfg_file.read_text())
+
+    def drop(d):  # as an older vitvs wrote it
+        if isinstance(d, dict):
+            return {k: drop(v) for k, v in d.items() if k not in ADDED_OPTIONS}
+        return d
+
+    old = drop(conf)
+    assert old != conf and "rotation_fine" not in json.dumps(old)
+    cfg_file.write_text(json.dumps(old))
+    code, o, err = run([*args[:-3], "2", "-o", str(out)], capsys)  # resumed: one run more
+    assert code == 0 and "skipped 1 run(s)" in o, err
+    new = tmp_path / "new"
+    assert run([*args[:-1], str(new)], capsys)[0] == 0
+    notes: list[str] = []
+    groups = group_runs([read_run_dir(out, notes), read_run_dir(new, notes)], notes)
+    assert len(groups) == 1 and len(groups[0].dirs) == 2
+    code, _, err = run([*args, "--rotation-fine"], capsys)  # asked for: another configuration
+    assert code == 2 and "rotation_fine" in err
+
+
+@pytest.mark.parametrize("protocol", ["authors", "strict"])
+def test_fine_roll_rolls_the_start_by_the_fitted_residual_too(protocol):
+    from vitvs_cli.geometry import closest_roll_deg
+    from vitvs_cli.sim.servo_run import compensate_by_roll
+
+    T_goal = load_scene().T_world_desired
+    T = T_goal @ roll(-112.0)  # a quarter turn and 22 deg
+    T[:3, 3] += [0.03, -0.02, 0.05]
+    kw = dict(backbone="dense-sift", refine="none", rotation_fine=True, protocol=protocol)
+    if protocol == "authors":  # the decision alone (a run is at least 300 iterations)
+        world = World(load_scene(), ServoConfig(**kw))
+        res = compensate_by_roll(world, world.renderer, T, 0)
+        assert res.angle_deg == 90.0 and res.fine["kept"]
+        assert abs(closest_roll_deg(T @ roll(res.roll_deg), T_goal)) < 4.0
+        return
+    world = World(load_scene(), ServoConfig(**kw, max_iterations=2))
+    r = run_one(world, 0, T).record
+    rot = r["rotation"]
+    assert rot["angle_deg"] == 90.0 and rot["error_deg"] > 15.0 and rot["fine"]["kept"]
+    assert rot["roll_deg"] == 90.0 + rot["fine"]["residual_deg"]
+    assert rot["roll_error_deg"] < 4.0 and "fine roll" in r["label"]

@@ -89,6 +89,16 @@ RotationScore = Annotated[
     ),
 ]
 
+RotationFine = Annotated[
+    bool,
+    typer.Option(
+        "--rotation-fine/--no-rotation-fine",
+        help="after the quarter turn, also roll by the residual that a similarity fitted to the "
+        "winner's pairs finds (up to 45 deg; kept with 12 inliers). An extension beyond the "
+        "paper, which rolls by quarter turns only",
+    ),
+]
+
 RotationRecheck = Annotated[
     str,
     typer.Option(
@@ -256,6 +266,7 @@ def _rotation_and_refine(ctx: typer.Context) -> dict:
     return dict(
         rotation_compensation=p["rotation_compensation"],
         rotation_score=p["rotation_score"],
+        rotation_fine=p["rotation_fine"],
         rotation_recheck=p["rotation_recheck"],
         rotation_recheck_window=p["rotation_recheck_window"],
         refine=p["refine"],
@@ -524,11 +535,14 @@ def rotate(
             "(default: the score's own, kept for paper, swapped for buddies / geometric)"
         ),
     ] = V.rotation_keep_size,
+    rotation_fine: RotationFine = V.rotation_fine,
 ) -> None:
     """Which in-plane rotation (0, 90, 180, -90 deg) of CURRENT best matches DESIRED.
 
-    The JSON has per candidate angle its score, pair count and margin. When the candidates
-    cannot be told apart (a featureless image) nothing is written and the exit code is 1.
+    The JSON has per candidate angle its score, pair count and margin; with --rotation-fine
+    also the residual rotation fitted to the winner's pairs ("fine") and the rotation to apply
+    ("roll_deg"). When the candidates cannot be told apart (a featureless image) nothing is
+    written and the exit code is 1.
     """
     from .camera import Intrinsics
     from .controllers import ViTVS
@@ -548,6 +562,7 @@ def rotate(
         rotation_margin=rotation_margin,
         rotation_pairs=rotation_pairs,
         rotation_keep_size=rotation_keep_size,
+        rotation_fine=rotation_fine,
     )
     cam = Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
@@ -576,9 +591,18 @@ def rotate(
         for a, c in res.candidates.items()
     )
     note = "; margin rule fired, 8 angles tried" if res.recheck else ""
+    fine = ""
+    if res.fine is not None:
+        f = res.fine
+        views = sum(st["score"] is not None for st in f["steps"])
+        fine = (
+            f"; fine roll {res.roll_deg:.1f} deg ({f['residual_deg']:+.1f}, {views} views matched)"
+            if f["kept"]
+            else f"; fine roll: none kept ({views} views matched, none scored higher)"
+        )
     typer.echo(
         f"{label}: best rotation {res.angle_deg:g} deg, {res.score} score "
-        f"(score/pairs {cands}; margin {res.margin:.3f}{note})"
+        f"(score/pairs {cands}; margin {res.margin:.3f}{note}){fine}"
     )
     for p in written:
         typer.echo(f"wrote {p}")
@@ -616,6 +640,7 @@ def servo_sim(
         bool, typer.Option(help="vitvs: initial rotation compensation")
     ] = S.rotation_compensation,
     rotation_score: RotationScore = V.rotation_score,
+    rotation_fine: RotationFine = V.rotation_fine,
     rotation_recheck: RotationRecheck = V.rotation_recheck,
     rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,
@@ -773,6 +798,7 @@ def grasp_sim(
         bool, typer.Option(help="initial rotation compensation")
     ] = G.rotation_compensation,
     rotation_score: RotationScore = V.rotation_score,
+    rotation_fine: RotationFine = V.rotation_fine,
     rotation_recheck: RotationRecheck = V.rotation_recheck,
     rotation_recheck_window: RotationRecheckWindow = V.rotation_recheck_window,
     refine: Refine = V.refine,

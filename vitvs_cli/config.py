@@ -38,6 +38,14 @@ MAX_ROTATION_ANGLES = 360
 DEFAULT_REFINE = "local"
 
 
+#: Controller options added after run records were kept (assets/measured), with the value
+#: that reproduces what the code did before: a config.json written before an option existed
+#: ran with it, so resuming that directory, or reporting it beside one that records the
+#: option, reads it so (runs.with_added_options). A new option whose default keeps the old
+#: behaviour belongs here.
+ADDED_OPTIONS: dict[str, object] = {"rotation_fine": False}
+
+
 class StrictConfig:
     """Mixin for frozen dataclasses: to_dict, a from_dict that rejects unknown keys, replace.
 
@@ -187,6 +195,10 @@ class ViTVSConfig(StrictConfig):
     rotation_margin: float | None = None
     rotation_pairs: int = 48
     rotation_keep_size: bool | None = None
+    # The fine roll (rotation.RotationConfig.fine): after the quarter turn, roll by the
+    # residual a similarity fit of the winner's pairs finds (up to 45 deg). Off by default; an
+    # extension beyond the paper (it rolls by quarter turns only).
+    rotation_fine: bool = False
     # The simulators' re-check of the roll once the feature error stops falling (issue 16;
     # rotation.RecheckConfig): "off", "margin" (only when the initial margin rule fired) or
     # "always"; the plateau window (steps) and relative drop, the floor (relative to the first
@@ -237,6 +249,8 @@ class ViTVSConfig(StrictConfig):
             raise ConfigError(
                 f"rotation_keep_size must be true or false, got {self.rotation_keep_size!r}"
             )
+        if not isinstance(self.rotation_fine, bool):
+            raise ConfigError(f"rotation_fine must be true or false, got {self.rotation_fine!r}")
         self.rotation  # noqa: B018 - validates score and margin
         self.recheck  # noqa: B018 - validates the re-check options
         if not isinstance(self.refine_options, dict):
@@ -265,6 +279,7 @@ class ViTVSConfig(StrictConfig):
             margin=self.rotation_margin,
             keep_size=self.rotation_keep_size,
             seed=self.seed,
+            fine=self.rotation_fine,
         )
 
     @property
@@ -554,6 +569,8 @@ class ServoConfig(StrictConfig):
             s += f" [{c.backbone}]" + ("" if self.rotation_compensation else " no-rot-comp")
             if self.rotation_compensation and c.rotation_score != ViTVSConfig.rotation_score:
                 s += f" rotation {c.rotation_score}"
+            if self.rotation_compensation and c.rotation_fine:
+                s += " fine roll"
             if self.rotation_compensation and c.rotation_recheck != ViTVSConfig.rotation_recheck:
                 s += f" recheck {c.rotation_recheck}{_recheck_suffix(c)}"
             if c.refine_mode != "none":  # the paper's method has no refine in its label

@@ -78,7 +78,9 @@ class ServoRunRecord(Record):
     rotation: rotation_record() of rotation compensation, or None without it: "how" (camera roll
     or image rotation), "ideal_deg" (geometry.closest_roll_deg of the start pose: the roll that
     best undoes it) and "error_deg" (|chosen - ideal| wrapped; over 45: not the nearest quarter
-    turn), then the result; with --rotation-recheck its "rechecks" hold {mode, armed, events}
+    turn), then the result; with --rotation-fine its "fine" (the fitted residual and whether
+    it was kept), "roll_deg" (the roll applied) and "roll_error_deg" (|roll_deg - ideal|
+    wrapped); with --rotation-recheck its "rechecks" hold {mode, armed, events}
     (iteration, scores, roll).
     perturb_seed / perturb_texture: the per-run seed (--protocol strict) or the authors' 1-based
     texture number (--protocol authors) of a perturbed run; perturb_wrapped_fraction: the share

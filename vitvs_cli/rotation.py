@@ -89,6 +89,12 @@ class RotationConfig:
     keep_size: rotate quarter turns within the image's own size instead of swapping width
     and height (see rotate_candidates); None: the score's DEFAULT_KEEP_SIZE.
     seed: seeds the `paper` selection (every angle gets the same seed).
+    fine: after the decision, estimate the roll the winning candidate leaves (up to half the
+    spacing, 45 deg for quarter turns) from a similarity fitted to its pairs by RANSAC
+    (fit_similarity, inlier distance fine_threshold of the larger image side, min_inliers
+    inliers), and keep it only when the view rolled by it scores higher (fine_roll; up to
+    fine_steps fits). RotationResult.fine, roll_deg = angle_deg + the kept residual. An
+    extension beyond the paper, off by default.
     """
 
     score: str = "paper"
@@ -103,6 +109,10 @@ class RotationConfig:
     ransac: str = "bounded"
     keep_size: bool | None = None
     seed: int = 0
+    fine: bool = False
+    fine_threshold: float = 0.02
+    fine_steps: int = 2
+    fine_search: tuple[float, ...] = (15.0, 30.0)
 
     def __post_init__(self) -> None:
         if self.score not in SCORES:
@@ -112,7 +122,7 @@ class RotationConfig:
         candidate_angles(self.angles)
         if self.fallback_angles != 0:
             candidate_angles(self.fallback_angles)
-        for name in ("scoring_pairs", "min_pairs", "min_inliers"):
+        for name in ("scoring_pairs", "min_pairs", "min_inliers", "fine_steps"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"rotation {name} must be a positive integer, got {v!r}")
@@ -126,10 +136,9 @@ class RotationConfig:
             raise ConfigError(
                 f"rotation min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio!r}"
             )
-        if not (0.0 < float(self.ransac_threshold) < 1.0):
-            raise ConfigError(
-                f"rotation ransac_threshold must be in (0, 1), got {self.ransac_threshold!r}"
-            )
+        for name in ("ransac_threshold", "fine_threshold"):
+            if not (0.0 < float(getattr(self, name)) < 1.0):
+                raise ConfigError(f"rotation {name} must be in (0, 1), got {getattr(self, name)!r}")
 
     @property
     def margin_threshold(self) -> float:
@@ -177,6 +186,9 @@ class RotationResult:
     score: the score's name; candidates: {angle_deg: CandidateScore}; margin: the winner's
     relative margin (best - second) / best; recheck: the margin rule fired (check again later);
     decided: False when the candidates could not be told apart (see `status`).
+    fine: the fine roll (RotationConfig.fine, see fine_roll): {"residual_deg", "kept",
+    "steps", "score"}, or None when not asked for; roll_deg: the roll to apply, angle_deg plus
+    the kept residual.
     """
 
     angle_deg: float
@@ -188,6 +200,14 @@ class RotationResult:
     recheck: bool = False
     decided: bool = True
     status: str = "ok"
+    fine: dict | None = None
+
+    @property
+    def roll_deg(self) -> float:
+        """The roll to apply: angle_deg, plus the fine roll's residual where it was kept."""
+        if self.fine is not None and self.fine["kept"]:
+            return float(self.angle_deg + self.fine["residual_deg"])
+        return float(self.angle_deg)
 
     @property
     def pairs(self) -> dict[float, int]:
@@ -211,6 +231,8 @@ class RotationResult:
             "scores": {f"{a:g}": _finite(s) for a, s in self.scores.items()},
             "pairs": {f"{a:g}": n for a, n in self.pairs.items()},
             "candidates": {f"{a:g}": c.to_dict() for a, c in self.candidates.items()},
+            # only with the fine roll asked for: records without it stay as they were
+            **({"fine": self.fine, "roll_deg": self.roll_deg} if self.fine is not None else {}),
         }
 
 
@@ -588,7 +610,109 @@ def compensate_rotation(
         tied = [f"{a:g}" for a, c in cands.items() if c.score == cands[best].score]
         return _undecided(config, matches, cands, f"angles {', '.join(tied)} deg tie exactly")
     scores = {a: c.score for a, c in cands.items()}
-    return RotationResult(float(best), scores, matches, config.score, cands, rel, recheck)
+    fine = None
+    if config.fine:
+        fine = fine_roll(matcher, current, best, matches[best], config, spacing, current_mask, keep)
+    return RotationResult(
+        float(best), scores, matches, config.score, cands, rel, recheck, fine=fine
+    )
+
+
+def fit_residual(pairs: Correspondences, config: RotationConfig, spacing_deg: float):
+    """(inliers, angle deg or None): the similarity fitted to `pairs` (RotationConfig.fine),
+    its angle None unless it has config.min_inliers inliers and stays within half the
+    spacing."""
+    thr = _threshold_px(pairs, config.fine_threshold)
+    inliers, angle, _ = fit_similarity(pairs, thr, config.ransac, config.seed)
+    ok = angle is not None and inliers >= config.min_inliers
+    return int(inliers), (angle if ok and abs(angle) <= spacing_deg / 2.0 + 1e-9 else None)
+
+
+def fine_roll(
+    matcher: CandidateMatcher,
+    current,
+    angle: float,
+    pairs: Correspondences,
+    config: RotationConfig,
+    spacing_deg: float,
+    current_mask=None,
+    keep_size: bool = True,
+) -> dict:
+    """The roll the winning candidate `angle` leaves (RotationConfig.fine).
+
+    Fit a similarity to its pairs, match the view rolled by the fitted residual, and keep the
+    residual only when that view scores higher (the decision's paper score: mean similarity
+    of K pairs); then fit again from the kept view's pairs, up to config.fine_steps fits. When
+    the first fit finds no better view (symmetric content or wrong pairs dominate it), the
+    views at the offsets config.fine_search (both signs) are scored and the best, if better,
+    is kept and fitted from. Nothing better than the quarter turn: residual 0, not kept.
+    Returns {"residual_deg" (the kept total), "kept", "score" (the quarter turn's), "steps":
+    [{"how" (fit / search), "offset_deg", "score", "kept", and for fits "fit_deg",
+    "inliers", "pairs"}]}."""
+    k, sel, half = config.scoring_pairs, matcher.selection, spacing_deg / 2.0 + 1e-9
+    base = best = paper_score(pairs, k, sel, config.seed)
+    total, steps = 0.0, []
+
+    def view(offset: float, **info) -> tuple[Correspondences, dict]:
+        a = angle + offset
+        m = matcher.match_angles(current, [a], current_mask, keep_size)[a]
+        step = {
+            **info,
+            "offset_deg": float(offset),
+            "score": _finite(paper_score(m, k, sel, config.seed)),
+        }
+        steps.append(step)
+        return m, step
+
+    searched = False
+    fits = 0
+    while fits < config.fine_steps:
+        fits += 1
+        inliers, fit = fit_residual(pairs, config, spacing_deg)
+        if fit is not None and abs(fit) >= 0.05 and abs(total + fit) <= half:
+            m, step = view(total + fit, how="fit", fit_deg=fit, inliers=inliers, pairs=len(pairs))
+            step["kept"] = step["score"] is not None and step["score"] > best
+            if step["kept"]:
+                total, best, pairs = total + fit, step["score"], m
+                continue
+        else:
+            steps.append(
+                {
+                    "how": "fit",
+                    "fit_deg": _finite(fit),
+                    "inliers": inliers,
+                    "pairs": len(pairs),
+                    "offset_deg": None,
+                    "score": None,
+                    "kept": False,
+                }
+            )
+        if searched or total != 0.0:
+            break
+        searched = True
+        tried = []
+        for o in config.fine_search:
+            for off in (o, -o):
+                if abs(off) <= half:
+                    tried.append(view(off, how="search"))
+        for _m, step in tried:
+            step["kept"] = False
+        good = [
+            (st["score"], st["offset_deg"], m, st) for m, st in tried if st["score"] is not None
+        ]
+        if not good:
+            break
+        sc, off, m, st = max(good, key=lambda g: g[0])
+        if not sc > best:
+            break
+        st["kept"] = True
+        total, best, pairs = off, sc, m
+    return {
+        "residual_deg": float(total),
+        "kept": bool(total != 0.0),
+        "score": _finite(base),
+        "steps": steps,
+    }
 
 
 def _undecided(config, matches, cands, why: str) -> RotationResult:

@@ -225,7 +225,7 @@ def prepare_dir(
         cfg_file.unlink(missing_ok=True)
     if cfg_file.exists():
         try:
-            old = json.loads(cfg_file.read_text())
+            old = with_added_options(json.loads(cfg_file.read_text()))
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise InputFileError(
                 cfg_file, "not valid JSON; use --overwrite to start again"
@@ -315,6 +315,26 @@ def _undo_empty_start(out: Path, created_dir: bool, created_cfg: bool, log: Path
             d = out / sub if sub else out
             with contextlib.suppress(OSError):
                 d.rmdir()  # only if empty
+
+
+#: a key that marks a config.json section as holding the controller's options
+_CONTROLLER_MARK = "rotation_score"
+
+
+def with_added_options(cfg):
+    """A config.json object (or a section of one) with config.ADDED_OPTIONS filled into every
+    nested section that holds controller options and lacks them; a copy, cfg is unchanged."""
+    from .config import ADDED_OPTIONS
+
+    if isinstance(cfg, list):
+        return [with_added_options(v) for v in cfg]
+    if not isinstance(cfg, dict):
+        return cfg
+    out = {k: with_added_options(v) for k, v in cfg.items()}
+    if _CONTROLLER_MARK in out:
+        for k, v in ADDED_OPTIONS.items():
+            out.setdefault(k, v)
+    return out
 
 
 #: config keys that hold a file's location beside its content hash `<key>_sha256`

@@ -1,7 +1,7 @@
 """`ViTVS`: desired image in, camera twist out. The one controller for every world.
 
     vs = ViTVS(desired_rgb, intrinsics, ViTVSConfig(backbone="dense-sift"))
-    rot = vs.compensate_rotation(rgb)          # once, before the loop: roll by rot.angle_deg
+    rot = vs.compensate_rotation(rgb)          # once, before the loop: roll by rot.roll_deg
     while True:
         out = vs.step(rgb, depth)              # out.twist: (vx, vy, vz, wx, wy, wz), camera frame
         ...                                    # (or vs.step(Observation(rgb, depth, mask)))
@@ -173,7 +173,8 @@ class ViTVS:
         self, rgb: np.ndarray, mask: np.ndarray | None = None
     ) -> RotationResult:
         """The in-plane rotation (degrees, counter-clockwise as displayed) that best aligns the
-        current image with the desired one; roll the camera by +angle_deg about its optical axis.
+        current image with the desired one; roll the camera by +roll_deg about its optical axis
+        (angle_deg, the quarter turn, plus with config.rotation_fine the fitted residual).
 
         Scored with `config.rotation` (score, margin rule, K of the paper score) for dense and
         sparse backbones alike; the coarse pairs decide (no refinement). A result with

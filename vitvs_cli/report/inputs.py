@@ -23,7 +23,7 @@ from pathlib import Path
 from ..errors import InputFileError, VitvsUsageError
 from ..io import read_jsonl
 from ..records import GraspTrialRecord, Record, ServoRunRecord
-from ..runs import HASHED_SUFFIX, check_record_fields, comparable
+from ..runs import HASHED_SUFFIX, check_record_fields, comparable, with_added_options
 
 #: servo fields that do not define a row: runs differing only in these are pooled.
 POOLED_FIELDS = ("seed",)
@@ -100,7 +100,7 @@ def _read_config(cfg_file: Path) -> dict | list | None:
         raise InputFileError(cfg_file, f"cannot read ({e})") from None
     except json.JSONDecodeError:
         raise InputFileError(cfg_file, "not valid JSON") from None
-    return cfg
+    return with_added_options(cfg)  # options added since it was written, as they ran then
 
 
 @dataclass

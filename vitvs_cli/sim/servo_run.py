@@ -280,7 +280,9 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
             ideal_deg=ideal,
             error_deg=abs(wrap_deg(res.angle_deg - ideal)),
         )
-        T = T @ roll(res.angle_deg)
+        if res.fine is not None:  # the roll left after the fine roll (--rotation-fine)
+            rotation["roll_error_deg"] = abs(wrap_deg(res.roll_deg - ideal))
+        T = T @ roll(res.roll_deg)
         rotation_s = time.perf_counter() - t0
         if cfg.controller.recheck.enabled:
             from ..rotation import Recheck

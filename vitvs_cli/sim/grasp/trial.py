@@ -368,9 +368,11 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         ideal = ideal_roll_deg(T_start, T_ideal)
         error = abs(wrap_deg(res.angle_deg - ideal))
         rotation = rotation_record(res, ideal_deg=ideal, error_deg=error)
+        if res.fine is not None:  # the roll left after the fine roll (--rotation-fine)
+            rotation["roll_error_deg"] = abs(wrap_deg(res.roll_deg - ideal))
         rotation["seconds"] = time.perf_counter() - t0
-        if res.angle_deg != 0.0:
-            rotation["executed_deg"], rotation["reached"] = roll_camera(world, res.angle_deg)
+        if res.roll_deg != 0.0:
+            rotation["executed_deg"], rotation["reached"] = roll_camera(world, res.roll_deg)
         poses.append(robot.camera_pose())
         if cfg.controller.recheck.enabled:
             from ...rotation import Recheck
