@@ -6,12 +6,13 @@
 #
 #   [POSES=100] [WORKERS=2] [OUT=runs/refine] [MODES="none subpatch stride local guided"] \
 #   [PERTURBS="none authors clipped"] [POSTERS="builtin coffee"] [BACKBONE=dense-sift] \
-#   [MAX_ITERATIONS=300] bash commands/refine_rows.sh [more servo-sim options]
+#   [MAX_ITERATIONS=300] [ROTATION_FINE=1] bash commands/refine_rows.sh [more servo-sim options]
 #
 # POSTERS: "builtin" (the procedural poster), "coffee" (scikit-image's public-domain photo,
 # needs `pip install scikit-image`; written to $OUT/poster_coffee.png) or an image file.
 # Each row has its own run directory $OUT/<poster>_<perturb>_<mode>; running again resumes
-# (finished runs are skipped), so POSES can grow from one sitting to the next. The README's
+# (finished runs are skipped), so POSES can grow from one sitting to the next; ROTATION_FINE=1
+# adds --rotation-fine and "_fine" to each directory name. The README's
 # rows ran with BACKBONE=dense-sift (no DINOv2 weights here); with the weights,
 # BACKBONE=dinov2_vits14 runs the same rows unchanged. MAX_ITERATIONS=300 is the earliest stop
 # the authors' rules allow (their cap is 1500).
@@ -26,6 +27,12 @@ POSTERS=${POSTERS:-builtin coffee}
 BACKBONE=${BACKBONE:-dense-sift}
 MAX_ITERATIONS=${MAX_ITERATIONS:-300}
 VITVS=${VITVS:-.venv/bin/vitvs}
+fine_opts=() tag=""
+case ${ROTATION_FINE:-0} in
+0) ;;
+1) fine_opts=(--rotation-fine) tag=_fine ;;
+*) echo "refine_rows: ROTATION_FINE must be 0 or 1, got $ROTATION_FINE" >&2; exit 2 ;;
+esac
 mkdir -p "$OUT"
 
 failed=()
@@ -48,12 +55,12 @@ PY
     perturb_opts=()
     [ "$perturb" != none ] && perturb_opts=(--perturb "$perturb")
     for mode in $MODES; do
-      dir="$OUT/${name}_${perturb}_${mode}"
+      dir="$OUT/${name}_${perturb}_${mode}${tag}"
       echo "refine_rows: $name, perturbation $perturb, --refine $mode -> $dir"
       if ! "$VITVS" servo-sim --method vitvs --backbone "$BACKBONE" --refine "$mode" \
         --protocol authors --max-iterations "$MAX_ITERATIONS" --poses "$POSES" \
         --workers "$WORKERS" --record none --no-progress -o "$dir" \
-        "${poster_opts[@]}" "${perturb_opts[@]}" "$@"; then
+        "${poster_opts[@]}" "${perturb_opts[@]}" "${fine_opts[@]}" "$@"; then
         echo "refine_rows: $dir failed; continuing with the others" >&2
         failed+=("$dir")
       fi

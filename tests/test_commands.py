@@ -155,3 +155,25 @@ def test_table1_skips_vitvs_rows_without_weights_and_refuses_unknown_names(tmp_p
             ["bash", str(script)], env=env | {var: value}, capture_output=True, text=True
         )
         assert bad.returncode == 2 and value.split()[1] in bad.stderr
+
+
+def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "refine_rows.sh"
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "OUT": "o"}
+    env |= {"POSTERS": "builtin", "PERTURBS": "none authors", "MODES": "local"}
+    done = subprocess.run(
+        ["bash", str(script)], env=env | {"ROTATION_FINE": "1"}, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    calls = [c for c in (tmp_path / "calls").read_text().splitlines() if c.startswith("servo")]
+    assert [c.split(" -o ")[1].split()[0] for c in calls] == [
+        "o/builtin_none_local_fine",
+        "o/builtin_authors_local_fine",
+    ]
+    assert all("--rotation-fine" in c for c in calls) and "--perturb authors" in calls[1]
+    bad = subprocess.run(
+        ["bash", str(script)], env=env | {"ROTATION_FINE": "yes"}, capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "ROTATION_FINE" in bad.stderr
