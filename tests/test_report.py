@@ -291,9 +291,32 @@ def test_rows_of_two_posters_say_which_poster_by_path(tmp_path, sha):
     (d / "config.json").write_text(json.dumps(config))
     groups, _ = groups_of(tmp_path)
     assert sorted(g.label for g in groups) == [
-        "orb unperturbed [authors, bilinear] (scene.poster_image=/data/photo.png)",
-        "orb unperturbed [authors, bilinear] (scene.poster_image=built-in)",
+        "orb unperturbed [authors, bilinear] (poster built-in)",
+        "orb unperturbed [authors, bilinear] (poster photo.png)",
     ]
+
+
+def test_every_row_names_its_poster_where_the_rows_have_several(tmp_path):
+    # rows whose labels differ anyway (another method) still say which poster they ran on
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    make_run_dir(tmp_path / "a", orb, make_records(orb))
+    d = make_run_dir(tmp_path / "b", akaze, make_records(akaze))
+    config = json.loads((d / "config.json").read_text())
+    config["scene"] = {**config["scene"], "poster_image": "/data/photo.png"}
+    (d / "config.json").write_text(json.dumps(config))
+    groups, _ = groups_of(tmp_path)
+    assert sorted(g.label for g in groups) == [
+        "akaze unperturbed [authors, bilinear] (poster photo.png)",
+        "orb unperturbed [authors, bilinear] (poster built-in)",
+    ]
+    # one poster: no poster in the labels
+    (d / "config.json").write_text(
+        json.dumps(
+            {**config, "scene": json.loads(((tmp_path / "a") / "config.json").read_text())["scene"]}
+        )
+    )
+    groups, _ = groups_of(tmp_path)
+    assert all("poster" not in g.label for g in groups)
 
 
 def test_one_poster_in_two_folders_is_one_row(tmp_path):

@@ -344,10 +344,25 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
                 f"{', '.join(map(str, g.versions))}; merged"
             )
         out.append(g)
-    labels = unique_labels([(_base_label(g.servo, g.records), _flat(g.config)) for g in out])
+    # the poster is an axis of its own: where the rows have more than one, every row names
+    # its poster (by file name; a label tells same-named files apart by their content hash)
+    posters = [_poster_name(g.config.get("scene")) for g in out]
+    several = len(set(posters)) > 1
+    bases = [
+        _base_label(g.servo, g.records) + (f" (poster {p})" if several else "")
+        for g, p in zip(out, posters, strict=True)
+    ]
+    exclude = ("scene.poster_image",) if several else ()
+    labels = unique_labels([(b, _flat(g.config)) for b, g in zip(bases, out, strict=True)], exclude)
     for g, label in zip(out, labels, strict=True):
         g.label = label
     return out
+
+
+def _poster_name(scene) -> str:
+    """A scene's poster as a label names it: the image's file name, or built-in."""
+    image = scene.get("poster_image") if isinstance(scene, dict) else None
+    return "built-in" if image is None else Path(str(image)).name
 
 
 #: the sections of a grasp-sim config.json that a resumed run compares (grasp/run.py), less
