@@ -27,7 +27,7 @@ POSTERS=${POSTERS:-builtin coffee}
 BACKBONE=${BACKBONE:-dense-sift}
 MAX_ITERATIONS=${MAX_ITERATIONS:-300}
 VITVS=${VITVS:-.venv/bin/vitvs}
-fine_opts=() tag=""
+fine_opts=(--no-rotation-fine) tag=""  # named either way: a row never depends on the default
 case ${ROTATION_FINE:-0} in
 0) ;;
 1) fine_opts=(--rotation-fine) tag=_fine ;;

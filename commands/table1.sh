@@ -67,7 +67,7 @@ for m in $methods; do
     opts=(--method "$m" --poses "$POSES" --workers "$WORKERS" --no-progress -o "$dir")
     opts+=(--protocol "$PROTOCOL" --texture-filter "$FILTER")
     [ "$p" != none ] && opts+=(--perturb "$p")
-    [ "$m" = vitvs ] && opts+=(--refine none "${vitvs_opts[@]}")  # the paper's method
+    [ "$m" = vitvs ] && opts+=(--refine none --no-rotation-fine "${vitvs_opts[@]}")  # the paper's method
     echo "table1: $m $cond -> $dir"
     if ! "$VITVS" servo-sim "${opts[@]}" "$@"; then
       echo "table1: servo-sim $m $cond failed; continuing with the others" >&2

@@ -157,6 +157,22 @@ def test_table1_skips_vitvs_rows_without_weights_and_refuses_unknown_names(tmp_p
         assert bad.returncode == 2 and value.split()[1] in bad.stderr
 
 
+def test_table1_vitvs_rows_are_the_papers_method_when_weights_are_found(tmp_path):
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "table1.sh"
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path, "found")), "OUT": "o"}
+    done = subprocess.run(
+        ["bash", str(script)], env=env | {"METHODS": "vitvs"}, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    calls = [c.split() for c in (tmp_path / "calls").read_text().splitlines()]
+    rows = [c for c in calls if c[0] == "servo-sim"]
+    assert len(rows) == 2  # unperturbed and the authors' perturbation
+    for c in rows:
+        assert c[c.index("--refine") + 1] == "none" and "--no-rotation-fine" in c
+
+
 def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path):
     import subprocess
 
@@ -173,6 +189,11 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
         "o/builtin_authors_local_fine",
     ]
     assert all("--rotation-fine" in c for c in calls) and "--perturb authors" in calls[1]
+    plain = subprocess.run(["bash", str(script)], env=env | {"OUT": "p"}, capture_output=True)
+    assert plain.returncode == 0, plain.stderr
+    calls = [c for c in (tmp_path / "calls").read_text().splitlines() if " -o p/" in c]
+    # a plain row says so, so that it keeps its meaning whatever the default becomes
+    assert len(calls) == 2 and all("--no-rotation-fine" in c.split() for c in calls)
     bad = subprocess.run(
         ["bash", str(script)], env=env | {"ROTATION_FINE": "yes"}, capture_output=True, text=True
     )
