@@ -28,8 +28,13 @@ def _refine_row(name: str, cfg: dict) -> None:
 
 
 def _grasp_refine_row(name: str, cfg: dict) -> None:
-    """grasp_refine/<mode>[_<max iterations>]: grasp-sim on the reference instances."""
+    """grasp_refine/<mode>[_<max iterations>][_fine]: grasp-sim on the reference instances
+    (_fine: with --rotation-fine)."""
     mode, *cap = name.split("_")
+    fine = cap[-1:] == ["fine"]
+    cap = cap[:-1] if fine else cap
+    assert len(cap) <= 1
+    assert cfg["grasp_sim"].get("rotation_fine", False) == fine
     assert cfg["grasp_sim"]["refine"] == mode
     assert cfg["scene"]["control"]["max_iterations"] == int(cap[0] if cap else 400)
 
