@@ -343,11 +343,11 @@ def test_rotate_fine_roll_finds_the_builtin_pairs_12_degrees(tmp_path, capsys):
     # 12 deg rotation (textures.demo_homography): 0 as the quarter turn, about 12 finer
     out = tmp_path / "r.json"
     argv = ["rotate", *SIFT, "-o", str(out)]
-    code, o, err = run([*argv, "--rotation-fine"], capsys)
+    code, o, err = run(argv, capsys)  # the default
     assert code == 0, err
     doc = json.loads(out.read_text())
     assert doc["angle_deg"] == 0.0 and doc["fine"]["kept"]
     assert doc["roll_deg"] == pytest.approx(12.0, abs=1.5) and "fine roll" in o
-    code, o, err = run(argv, capsys)  # without it: no fine roll in the file or the line
+    code, o, err = run([*argv, "--no-rotation-fine"], capsys)  # none in the file or the line
     doc = json.loads(out.read_text())
     assert code == 0 and "fine" not in doc and "roll_deg" not in doc and "fine roll" not in o

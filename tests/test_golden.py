@@ -2,17 +2,17 @@
 
 tests/data/golden/<case>.jsonl holds the records that servo-sim and grasp-sim wrote for a few
 short runs per method (servo-sim under --protocol strict, plus two --protocol authors cases;
-dense-sift with the paper's method, --refine none, and once with the default --refine local;
-timings and other machine-dependent keys dropped). The test re-runs each case through the CLI
-and compares the records. Every key, string, integer, flag and list length must be equal.
-Floats depend on the machine: the last bits move between CPUs and library builds (the SIMD
-paths of torch, OpenCV and numpy: on an AMD EPYC with AVX2 the float32 similarities differ from
-the machine that first wrote them in the 7th digit, and 300 servo steps grow that to 2 % of an
-end error, 5 % of a fingertip error, with every stop, iteration count and verdict the same).
-So MACHINE.json records where the goldens were written (CPU, torch's CPU capability, library
-versions): on that machine floats must agree to EXACT_TOL (relative), elsewhere to
-OTHER_MACHINE_TOL -- a change of behaviour still moves a count, a stop or a float by more. A
-deliberate change of behaviour regenerates them:
+dense-sift with the paper's method, --refine none --no-rotation-fine, and once with the
+defaults, --refine local and the fine roll; timings and other machine-dependent keys dropped).
+The test re-runs each case through the CLI and compares the records. Every key, string, integer,
+flag and list length must be equal. Floats depend on the machine: the last bits move between
+CPUs and library builds (the SIMD paths of torch, OpenCV and numpy: on an AMD EPYC with AVX2 the
+float32 similarities differ from the machine that first wrote them in the 7th digit, and 300
+servo steps grow that to 2 % of an end error, 5 % of a fingertip error, with every stop,
+iteration count and verdict the same). So MACHINE.json records where the goldens were written
+(CPU, torch's CPU capability, library versions): on that machine floats must agree to EXACT_TOL
+(relative), elsewhere to OTHER_MACHINE_TOL -- a change of behaviour still moves a count, a stop
+or a float by more. A deliberate change of behaviour regenerates them:
 
     PYTHONPATH=. OMP_NUM_THREADS=1 python tests/test_golden.py
 
@@ -44,8 +44,9 @@ _SERVO = [
 #: --protocol authors: no stop before iteration 300, so one pose each at the 300 limit.
 _AUTHORS = ["servo-sim", "--protocol", "authors", "--poses", "1", "--max-iterations", "300"]
 _AUTHORS += ["--record", "none"]
-#: The paper's method (--refine none) in the dense-sift cases; "_local": the default refine mode.
-_PAPER = ["--backbone", "dense-sift", "--refine", "none"]
+#: The paper's method (--refine none, quarter turns only) in the dense-sift cases; "_local": the
+#: defaults (refine local, fine roll).
+_PAPER = ["--backbone", "dense-sift", "--refine", "none", "--no-rotation-fine"]
 CASES: dict[str, list[str]] = {
     "servo_orb_authors": [*_AUTHORS, "--method", "orb"],
     "servo_dense_sift_authors": [*_AUTHORS, *_PAPER],

@@ -181,7 +181,7 @@ def test_table1_equals_hand_computed_means_and_stds(tmp_path):
 
 
 def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):
-    kw = {"method": "vitvs", "backbone": "dense-sift"}
+    kw = {"method": "vitvs", "backbone": "dense-sift", "rotation_fine": False}
     coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")
     make_run_dir(tmp_path / "coarse", coarse, make_records(coarse))
     recs = make_records(fine)  # the same rows, a refine stage of 2 ms and 2 ms more control
@@ -261,8 +261,8 @@ def test_configurations_are_never_averaged_but_seeds_and_copies_merge(tmp_path):
     make_run_dir(tmp_path / "seed1", s1, make_records(s1, ROWS[:3]))  # pooled: seed is a repeat
     make_run_dir(tmp_path / "copy", a08, make_records(a08))  # same runs again: counted once
     groups, notes = groups_of(tmp_path)
-    by = {g.label.replace(" refine local", ""): g for g in groups}  # the default mode
-    assert all(" refine local " in g.label for g in groups)
+    by = {g.label.replace(" fine roll refine local", ""): g for g in groups}  # the defaults
+    assert all(" fine roll refine local " in g.label for g in groups)
     assert sorted(by) == [
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.5, beta=1)",
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.8, beta=1)",

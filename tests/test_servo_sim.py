@@ -647,7 +647,7 @@ def test_a_directory_written_before_an_option_existed_resumes_and_reports_as_one
 ):
     """config.ADDED_OPTIONS: a config.json without an option added since (here the fine roll)
     ran with its old behaviour, so it resumes, merges in report, and is refused only when the
-    option is asked for."""
+    option is asked for (or is the default now: the fine roll of vitvs on a dense backbone)."""
     from vitvs_cli.config import ADDED_OPTIONS
     from vitvs_cli.report.inputs import group_runs, read_run_dir
 
@@ -674,6 +674,19 @@ def test_a_directory_written_before_an_option_existed_resumes_and_reports_as_one
     assert len(groups) == 1 and len(groups[0].dirs) == 2
     code, _, err = run([*args, "--rotation-fine"], capsys)  # asked for: another configuration
     assert code == 2 and "rotation_fine" in err
+    # vitvs on a dense backbone rolls finely by default: an old directory of it resumes only
+    # where the old behaviour is asked for
+    out = tmp_path / "old_vitvs"
+    args = ["servo-sim", "--backbone", "dense-sift", "--refine", "none", "--protocol", "strict"]
+    args += ["--max-iterations", "2", "--record", "none", "--poses", "1", "-o", str(out)]
+    assert run([*args, "--no-rotation-fine"], capsys)[0] == 0
+    (out / "config.json").write_text(
+        json.dumps(drop(json.loads((out / "config.json").read_text())))
+    )
+    code, _, err = run(args, capsys)
+    assert code == 2 and "rotation_fine: false here, true asked" in err
+    code, o, err = run([*args[:-3], "2", "-o", str(out), "--no-rotation-fine"], capsys)
+    assert code == 0 and "skipped 1 run(s)" in o, err
 
 
 @pytest.mark.parametrize("protocol", ["authors", "strict"])

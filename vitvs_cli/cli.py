@@ -90,12 +90,13 @@ RotationScore = Annotated[
 ]
 
 RotationFine = Annotated[
-    bool,
+    bool | None,
     typer.Option(
         "--rotation-fine/--no-rotation-fine",
         help="after the quarter turn, also roll by the residual that a similarity fitted to the "
-        "winner's pairs finds (up to 45 deg; kept with 12 inliers). An extension beyond the "
-        "paper, which rolls by quarter turns only",
+        "winner's pairs finds (up to 45 deg; kept with 12 inliers). Default: on with a dense "
+        "backbone, off with sift, orb or akaze. An extension beyond the paper, which rolls by "
+        "quarter turns only (its method: --refine none --no-rotation-fine)",
     ),
 ]
 
@@ -539,10 +540,10 @@ def rotate(
 ) -> None:
     """Which in-plane rotation (0, 90, 180, -90 deg) of CURRENT best matches DESIRED.
 
-    The JSON has per candidate angle its score, pair count and margin; with --rotation-fine
-    also the residual rotation fitted to the winner's pairs ("fine") and the rotation to apply
-    ("roll_deg"). When the candidates cannot be told apart (a featureless image) nothing is
-    written and the exit code is 1.
+    The JSON has per candidate angle its score, pair count and margin, and with the fine roll
+    (the default on a dense backbone) the residual rotation fitted to the winner's pairs
+    ("fine") and the rotation to apply ("roll_deg"). When the candidates cannot be told apart
+    (a featureless image) nothing is written and the exit code is 1.
     """
     from .camera import Intrinsics
     from .controllers import ViTVS

@@ -41,8 +41,8 @@ DEFAULT_REFINE = "local"
 #: Controller options added after run records were kept (assets/measured), with the value
 #: that reproduces what the code did before: a config.json written before an option existed
 #: ran with it, so resuming that directory, or reporting it beside one that records the
-#: option, reads it so (runs.with_added_options). A new option whose default keeps the old
-#: behaviour belongs here.
+#: option, reads it so (runs.with_added_options), whatever the option's default is now
+#: (rotation_fine became the default later). Every new option belongs here.
 ADDED_OPTIONS: dict[str, object] = {"rotation_fine": False}
 
 
@@ -196,9 +196,11 @@ class ViTVSConfig(StrictConfig):
     rotation_pairs: int = 48
     rotation_keep_size: bool | None = None
     # The fine roll (rotation.RotationConfig.fine): after the quarter turn, roll by the
-    # residual a similarity fit of the winner's pairs finds (up to 45 deg). Off by default; an
-    # extension beyond the paper (it rolls by quarter turns only).
-    rotation_fine: bool = False
+    # residual a similarity fit of the winner's pairs finds (up to 45 deg). An extension beyond
+    # the paper (it rolls by quarter turns only; its method is refine="none" with
+    # rotation_fine=False). None: the backbone's default (default_rotation_fine; fine_roll says
+    # which), on for a dense backbone from 2026-12-20 (README, "The fine roll").
+    rotation_fine: bool | None = None
     # The simulators' re-check of the roll once the feature error stops falling (issue 16;
     # rotation.RecheckConfig): "off", "margin" (only when the initial margin rule fired) or
     # "always"; the plateau window (steps) and relative drop, the floor (relative to the first
@@ -249,7 +251,7 @@ class ViTVSConfig(StrictConfig):
             raise ConfigError(
                 f"rotation_keep_size must be true or false, got {self.rotation_keep_size!r}"
             )
-        if not isinstance(self.rotation_fine, bool):
+        if self.rotation_fine is not None and not isinstance(self.rotation_fine, bool):
             raise ConfigError(f"rotation_fine must be true or false, got {self.rotation_fine!r}")
         self.rotation  # noqa: B018 - validates score and margin
         self.recheck  # noqa: B018 - validates the re-check options
@@ -279,7 +281,7 @@ class ViTVSConfig(StrictConfig):
             margin=self.rotation_margin,
             keep_size=self.rotation_keep_size,
             seed=self.seed,
-            fine=self.rotation_fine,
+            fine=self.fine_roll,
         )
 
     @property
@@ -307,9 +309,19 @@ class ViTVSConfig(StrictConfig):
         """The refine mode that runs: `refine`, or for None the backbone's default."""
         return self.refine if self.refine is not None else default_refine(self.backbone)
 
+    @property
+    def fine_roll(self) -> bool:
+        """Whether the fine roll runs: `rotation_fine`, or for None the backbone's default."""
+        if self.rotation_fine is not None:
+            return self.rotation_fine
+        return default_rotation_fine(self.backbone)
+
     def resolved(self) -> Self:
-        """This configuration with the refine mode spelled out (for config.json)."""
-        return self if self.refine is not None else self.replace(refine=self.refine_mode)
+        """This configuration with the refine mode and the fine roll spelled out (for
+        config.json)."""
+        if self.refine is not None and self.rotation_fine is not None:
+            return self
+        return self.replace(refine=self.refine_mode, rotation_fine=self.fine_roll)
 
     @property
     def match(self):
@@ -340,6 +352,12 @@ def default_refine(backbone: str) -> str:
     """The refine mode a controller on `backbone` runs unless told: DEFAULT_REFINE on a dense
     backbone, "none" on a sparse baseline (it has no patch grid to refine)."""
     return "none" if backbone in SPARSE_METHODS else DEFAULT_REFINE
+
+
+def default_rotation_fine(backbone: str) -> bool:
+    """Whether a controller on `backbone` runs the fine roll unless told: on a dense backbone
+    (measured there: README, "The fine roll"), not on a sparse baseline (not measured)."""
+    return backbone not in SPARSE_METHODS
 
 
 def _check_authors_options(ema_start, features) -> None:
@@ -497,6 +515,8 @@ class ServoConfig(StrictConfig):
         c = self.controller
         if c.refine is None:  # the default: only the ViT-VS controller refines
             c = c.replace(refine=c.refine_mode if self.method == "vitvs" else "none")
+        if c.rotation_fine is None:  # the default: only where the rotation is compensated
+            c = c.replace(rotation_fine=c.fine_roll and self.compensates_rotation)
         object.__setattr__(self, "controller", c)
         if self.perturb not in (None, "authors", "clipped"):
             raise ConfigError(f"--perturb must be authors or clipped, got {self.perturb!r}")
@@ -569,7 +589,7 @@ class ServoConfig(StrictConfig):
             s += f" [{c.backbone}]" + ("" if self.rotation_compensation else " no-rot-comp")
             if self.rotation_compensation and c.rotation_score != ViTVSConfig.rotation_score:
                 s += f" rotation {c.rotation_score}"
-            if self.rotation_compensation and c.rotation_fine:
+            if self.rotation_compensation and c.fine_roll:
                 s += " fine roll"
             if self.rotation_compensation and c.rotation_recheck != ViTVSConfig.rotation_recheck:
                 s += f" recheck {c.rotation_recheck}{_recheck_suffix(c)}"
@@ -625,7 +645,12 @@ class GraspConfig(StrictConfig):
         if self.renderer not in ("auto", "egl", "tiny"):
             raise ConfigError(f"--renderer must be auto, egl or tiny, got {self.renderer!r}")
         _refuse_random_weights(self.controller.weights, "grasp-sim")
-        object.__setattr__(self, "controller", self.controller.resolved())
+        c = self.controller
+        if c.rotation_fine is None and not self.rotation_compensation:
+            c = c.replace(
+                rotation_fine=False
+            )  # the default: only where the rotation is compensated
+        object.__setattr__(self, "controller", c.resolved())
 
     @classmethod
     def for_scene(cls, scene, **options) -> GraspConfig:

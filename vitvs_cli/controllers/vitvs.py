@@ -174,7 +174,7 @@ class ViTVS:
     ) -> RotationResult:
         """The in-plane rotation (degrees, counter-clockwise as displayed) that best aligns the
         current image with the desired one; roll the camera by +roll_deg about its optical axis
-        (angle_deg, the quarter turn, plus with config.rotation_fine the fitted residual).
+        (angle_deg, the quarter turn, plus with config.fine_roll the fitted residual).
 
         Scored with `config.rotation` (score, margin rule, K of the paper score) for dense and
         sparse backbones alike; the coarse pairs decide (no refinement). A result with
