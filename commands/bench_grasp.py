@@ -3,6 +3,7 @@
     .venv/bin/python commands/bench_grasp.py [--backbone dense-sift] [--trials N]
         [--box-trials N] [--workers 2] [--out runs/bench_grasp] [--renderer auto]
         [--masks depth,segmentation,none] [--instances mug,car_red,shoe_red] [--refine MODE]
+        [--rotation-fine]
 
 Runs `vitvs grasp-sim` (one process per mask and task) for the grasping scene (every category;
 reference = same-instance trials, and the unseen instances) and the box-lifting scene into
@@ -59,6 +60,12 @@ def main() -> None:
     ap.add_argument(
         "--refine", default="none", help="grasp-sim --refine MODE (default none: the paper's)"
     )
+    ap.add_argument(
+        "--rotation-fine",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="grasp-sim --rotation-fine (default off: the paper's quarter turns)",
+    )
     a = ap.parse_args()
     summary = []
     for mask in a.masks.split(","):
@@ -86,6 +93,7 @@ def run_mask(a, mask: str) -> tuple[str, list[dict], list[tuple[str, float]]]:
         ]
         cmd += ["--backbone", a.backbone, "--mask", mask, "--renderer", a.renderer]
         cmd += ["--workers", str(a.workers), "--refine", a.refine]
+        cmd += ["--rotation-fine" if a.rotation_fine else "--no-rotation-fine"]
         n = a.trials if task == "grasp" else a.box_trials
         if n is not None:
             cmd += ["--trials", str(n)]

@@ -72,8 +72,13 @@ def bench_task(task: str, args) -> list[dict]:
         if not keep:
             return []
         sc = sc.select(None, keep)
-    cfg = GraspConfig.for_scene(
-        sc, backbone=args.backbone, mask=args.mask, renderer=args.renderer, seed=args.seed
+    cfg = GraspConfig.for_scene(  # the quarter-turn decision alone: no fine roll
+        sc,
+        backbone=args.backbone,
+        mask=args.mask,
+        renderer=args.renderer,
+        seed=args.seed,
+        rotation_fine=False,
     )
     t0 = time.perf_counter()
     session = Session(sc, cfg)
