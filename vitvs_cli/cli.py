@@ -95,8 +95,9 @@ RotationFine = Annotated[
         "--rotation-fine/--no-rotation-fine",
         help="after the quarter turn, also roll by the residual that a similarity fitted to the "
         "winner's pairs finds (up to 45 deg; kept with 12 inliers). Default: on with a dense "
-        "backbone, off with sift, orb or akaze. An extension beyond the paper, which rolls by "
-        "quarter turns only (its method: --refine none --no-rotation-fine)",
+        "backbone, off with sift, orb or akaze and in grasp-sim. An extension beyond the "
+        "paper, which rolls by quarter turns only (its method: --refine none "
+        "--no-rotation-fine)",
     ),
 ]
 

@@ -354,6 +354,13 @@ def default_refine(backbone: str) -> str:
     return "none" if backbone in SPARSE_METHODS else DEFAULT_REFINE
 
 
+#: grasp-sim's fine roll unless told: off. Measured (README, "The fine roll"): on the three
+#: reference instances it grasped 22 of 30 against 21, but ended farther from the goal (camera
+#: median 9.7 against 2.6 mm): starting nearer the goal's roll, the coarse servo settles
+#: (grasp.toml's settle rule) before the local refinement engages.
+GRASP_ROTATION_FINE = False
+
+
 def default_rotation_fine(backbone: str) -> bool:
     """Whether a controller on `backbone` runs the fine roll unless told: on a dense backbone
     (measured there: README, "The fine roll"), not on a sparse baseline (not measured)."""
@@ -646,10 +653,8 @@ class GraspConfig(StrictConfig):
             raise ConfigError(f"--renderer must be auto, egl or tiny, got {self.renderer!r}")
         _refuse_random_weights(self.controller.weights, "grasp-sim")
         c = self.controller
-        if c.rotation_fine is None and not self.rotation_compensation:
-            c = c.replace(
-                rotation_fine=False
-            )  # the default: only where the rotation is compensated
+        if c.rotation_fine is None:  # grasp-sim's default: off (GRASP_ROTATION_FINE)
+            c = c.replace(rotation_fine=GRASP_ROTATION_FINE and self.rotation_compensation)
         object.__setattr__(self, "controller", c.resolved())
 
     @classmethod
