@@ -190,6 +190,24 @@ def test_fine_roll_options_are_checked():
         ViTVSConfig(rotation_fine="yes")
 
 
+def test_the_fine_roll_is_the_default_where_it_was_measured():
+    from vitvs_cli.config import GraspConfig, ServoConfig
+
+    assert ViTVSConfig().fine_roll and ViTVSConfig(backbone="dense-sift").rotation.fine
+    assert not ViTVSConfig(backbone="orb").fine_roll  # sparse baselines: not measured
+    assert ViTVSConfig(backbone="dense-sift").resolved().rotation_fine is True  # spelled out
+    assert not ViTVSConfig(rotation_fine=False).fine_roll
+    # servo-sim: only where the rotation is compensated, so other rows record what they did
+    assert ServoConfig(backbone="dense-sift").controller.rotation_fine is True
+    for other in ("orb", "sift", "akaze", "dvs", "pbvs"):
+        assert ServoConfig(method=other).controller.rotation_fine is False, other
+    assert ServoConfig(rotation_compensation=False).controller.rotation_fine is False
+    assert ServoConfig(rotation_fine=True, refine="none").label.count("fine roll") == 1
+    # grasp-sim: off unless asked for (README, "The fine roll")
+    assert GraspConfig().controller.rotation_fine is False
+    assert GraspConfig(rotation_fine=True).controller.rotation_fine is True
+
+
 def test_orb_is_rotation_invariant_so_paper_and_buddies_cannot_decide():
     # ORB describes each keypoint in its own orientation: an exact quarter turn matches as
     # well as none, and a score that only counts or averages matches must say so.

@@ -1,6 +1,7 @@
 """Every option of vitvs in one place: frozen, typed dataclasses, cheap to import.
 
-    ViTVSConfig   the controller (features, matching, control law); the paper's defaults
+    ViTVSConfig   the controller (features, matching, control law); the paper's defaults but
+                  the refinement and the fine roll
     DvsConfig     the photometric baseline (vitvs_cli.controllers.dvs)
     ServoConfig   a servo-sim batch: the method, a nested ViTVSConfig, loop and stop rules
     GraspConfig   a grasp-sim batch: a nested ViTVSConfig (from the scene file), masks, renderer
@@ -160,8 +161,8 @@ def _positive(x) -> bool:
 @dataclass(frozen=True)
 class ViTVSConfig(StrictConfig):
     """Everything that changes what the ViT-VS controller does. Defaults are the paper's, but
-    for the refinement below the patch grid (`local` on a dense backbone; refine="none" is the
-    paper's method)."""
+    for the refinement below the patch grid (`local`) and the fine roll, both on a dense
+    backbone (refine="none", rotation_fine=False is the paper's method)."""
 
     config_name = "controller"
 
