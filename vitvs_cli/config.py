@@ -358,7 +358,8 @@ def default_refine(backbone: str) -> str:
 #: grasp-sim's fine roll unless told: off. Measured (README, "The fine roll"): on the three
 #: reference instances it grasped 22 of 30 against 21, but ended farther from the goal (camera
 #: median 9.7 against 2.6 mm): starting nearer the goal's roll, the coarse servo settles
-#: (grasp.toml's settle rule) before the local refinement engages.
+#: sooner, on some trials at a fixed point the local refinement cannot reach (a settle rule
+#: waiting for the refinement was tried and did not help, README).
 GRASP_ROTATION_FINE = False
 
 
