@@ -169,11 +169,8 @@ def test_rows_of_different_protocols_never_share_a_line(tmp_path):
     rows = csv_rows(t["csv"])
     assert len(rows) == len(groups) == 3
     assert sorted(r["protocol"] for r in rows) == ["-", "authors", "strict"]
+    assert len({r["label"] for r in rows}) == 3  # the labels tell the rows apart
     for r in rows:
-        # one measured row per line, its own protocol (and only it) in the label
-        others = {"authors", "strict", "-"} - {r["protocol"]}
-        assert f"protocol {r['protocol']}," in r["label"]
-        assert not any(f"protocol {p}," in r["label"] for p in others)
         assert r["paper_row"] == "ORB, unperturbed" + SUFFIX
         assert float(r["convergence_pct_paper_mean"]) == pytest.approx(98.6)
     by = {r["protocol"]: r for r in rows}
@@ -182,11 +179,18 @@ def test_rows_of_different_protocols_never_share_a_line(tmp_path):
     # 3 of 4 runs converged (test_report.ROWS): 75.0 - 98.6
     assert float(by["strict"]["convergence_pct_diff"]) == pytest.approx(75.0 - 98.6)
     assert by["strict"]["end_error_mm_diff"] == ""  # the paper's cell is not quoted
-    md_lines = [line for line in t["md"].splitlines() if line.startswith("| orb")]
-    assert len(md_lines) == 3
-    assert all(
-        sum(f"protocol {p}," in line for p in ("authors", "strict", "-")) == 1 for line in md_lines
+    md = t["md"].splitlines()
+    head = [c.strip() for c in md[0].strip("|").split("|")]
+    assert head[:7] == [
+        *("measured row", "protocol", "poster", "texture filter", "backbone", "n", "paper row")
+    ]
+    md_rows = [[c.strip() for c in line.strip("|").split("|")] for line in md[2:5]]
+    assert all(len(cells) == len(head) for cells in md_rows)
+    # one measured row per line, its own protocol and filter in their columns
+    assert sorted((c[0], c[1], c[3]) for c in md_rows) == sorted(
+        (r["label"], r["protocol"], r["texture_filter"]) for r in rows
     )
+    assert not md[5].startswith("|")  # three rows, then the note
 
 
 def test_row_facts_read_the_servo_then_the_scene_section_and_dash_what_is_missing(tmp_path):

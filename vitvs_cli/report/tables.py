@@ -454,15 +454,6 @@ def measured_cells(s: dict) -> dict[str, tuple[float, float] | None]:
     return out
 
 
-def comparison_label(g: ServoGroup) -> str:
-    """A measured row's label with protocol, poster, texture filter, backbone and n in it."""
-    f = row_facts(g)
-    return (
-        f"{g.label} [protocol {f['protocol']}, poster {f['poster']}, texture filter "
-        f"{f['texture_filter']}, backbone {f['backbone']}, n={f['n']}]"
-    )
-
-
 def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
     """{"md", "csv", "lines"}: one line per measured row, the paper's matching row beside it.
 
@@ -474,11 +465,12 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
     for g in groups:
         row, why = paper_match(g.servo)
         lines.append((g, row, why))
-    head = ["measured row", "paper row"]
+    facts = ("protocol", "poster", "texture_filter", "backbone", "n")
+    head = ["measured row", "protocol", "poster", "texture filter", "backbone", "n", "paper row"]
     head += [
         f"{h} ({u}) ours / paper / diff" if u else f"{h} ours / paper / diff" for _, h, u in COLUMNS
     ]
-    md = ["| " + " | ".join(head) + " |", "|---|---|" + "---|" * len(COLUMNS)]
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     header = ["label", "method", "perturb", "protocol", "poster", "texture_filter", "backbone"]
@@ -490,7 +482,6 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
     for g, row, why in lines:
         ours = measured_cells(summaries[g.label])
         f = row_facts(g)
-        label = comparison_label(g)
         cells_md, cells_csv = [], []
         for k, _, _ in COLUMNS:
             o = ours[k]
@@ -510,16 +501,18 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
             ]
             cells_csv += [csv_num(diff)]
         paper = row.label if row is not None else why
-        md.append(f"| {label} | {paper} | " + " | ".join(cells_md) + " |")
+        cells_facts = [f[k] for k in facts]
+        md.append(f"| {g.label} | " + " | ".join(cells_facts + [paper] + cells_md) + " |")
         sv = g.servo
         w.writerow(
-            [label, sv.get("method"), sv.get("perturb") or ""]
-            + [f[k] for k in ("protocol", "poster", "texture_filter", "backbone", "n")]
+            [g.label, sv.get("method"), sv.get("perturb") or ""]
+            + cells_facts
             + [row.label if row else "", row.section if row else "", why]
             + cells_csv
         )
     note = (
-        "One line per measured row; the paper row is the one with the same method, "
+        "One line per measured row, with the protocol, poster, texture filter, backbone and "
+        "number of runs it was measured with; the paper row is the one with the same method, "
         "perturbation (any of our perturbation modes against the paper's perturbed row) and "
         "rotation compensation, for ViT-VS with the paper's backbone (DINOv2 ViT-S/14). diff = "
         "ours - paper (means), '-' where either side is unknown. Ours: convergence over all runs, "
