@@ -52,6 +52,16 @@ def _table1_row(name: str, cfg: dict) -> None:
     assert (cfg["scene"]["poster_image"] is None) == (poster == "builtin")
 
 
+def _partial_note(d: Path, cfg: dict, n: int) -> list[str]:
+    """The one note a stored directory may give: a row still to be resumed (fewer runs than
+    its config.json's poses), said with its count."""
+    planned = (cfg.get("poses") or {}).get("n")
+    if "grasp_sim" in cfg or planned is None or n >= planned:
+        return []
+    return [f"{d}: {n} of the {planned} poses finished (a partial row: its figures are over "
+            "these runs only)"]  # fmt: skip
+
+
 #: each collection's naming rule: a new collection says how its names read
 COLLECTIONS = {"refine": _refine_row, "grasp_refine": _grasp_refine_row, "table1": _table1_row}
 
@@ -76,7 +86,7 @@ def test_a_stored_run_directory_reads_back(d):
         ids = [r["run"] for r in rd.records]
         groups = group_runs([rd], notes)
         assert len(groups) == 1 and len(groups[0].records) == len(ids)
-    assert notes == []
+    assert notes == _partial_note(d, cfg, len(ids))
     assert ids and len(ids) == len(set(ids))
     COLLECTIONS[d.parent.name](d.name, cfg)
 
@@ -89,4 +99,8 @@ def test_all_stored_rows_merge_in_one_report():
     columns = {t["_column"] for t in read_trials(found.trial_files, notes)}
     servo = [d for d in DIRS if (d / "runs.jsonl").exists() or list(d.glob("runs-*.jsonl"))]
     assert len(groups) == len(servo) and len(columns) == len(DIRS) - len(servo)
-    assert notes == []
+    partial = []
+    for d in servo:
+        cfg = json.loads((d / "config.json").read_text())
+        partial += _partial_note(d, cfg, len(read_run_dir(d, []).records))
+    assert notes == partial

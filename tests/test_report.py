@@ -819,3 +819,96 @@ def test_grasp_precision_per_column_with_the_cost_of_refinement(tmp_path):
     # hand-made lines without the optional fields: dashes, not numbers
     bare = grasp_precision_table([trial(0, "mug", "mug", "orb", True)])
     assert "| orb | 1/1 | 0 | 0 | - | - | - | - | - |" in bare["md"]
+
+
+# Records and config.json that would break a table later: refused when read -----------------
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("initial_error_deg", None, "initial_error_deg is null"),
+        ("iterations", None, "iterations is null"),
+        ("stop_reason", ["diverged"], "stop_reason must be a string"),
+        ("method", 3, "method must be a string"),
+        ("time_per_iteration_ms", [1, 2], "time_per_iteration_ms must be an object"),
+        ("time_per_iteration_ms", {"control_total": "fast"}, "control_total must be a finite"),
+        ("time_per_iteration_ms", {"render": -1.0}, "render must be a finite number >= 0"),
+    ],
+)
+def test_a_run_line_of_the_wrong_type_is_a_one_line_error(tmp_path, capsys, field, value, message):
+    cfg = ServoConfig(method="orb")
+    recs = make_records(cfg)
+    recs[1][field] = value
+    d = make_run_dir(tmp_path / "x", cfg, recs, traj=False)
+    code, _, err = run_cli(["report", str(d), "--out", str(tmp_path / "rep")], capsys)
+    assert_one_line_error(code, err, "runs.jsonl", "line 2", message)
+    assert not (tmp_path / "rep").exists()
+    assert list(tmp_path.iterdir()) == [d]  # nothing half-written beside it either
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda c: c.update(scene="builtin"), '"scene" must be an object'),
+        (lambda c: c["servo"].update(alpha=[0.8]), "servo.alpha has the wrong type"),
+        (lambda c: c["servo"].update(method=None), "servo.method has the wrong type"),
+        (lambda c: c["servo"].update(rotation_compensation=1), "servo.rotation_compensation"),
+    ],
+)
+def test_a_config_of_the_wrong_type_is_a_one_line_error(tmp_path, capsys, edit, message):
+    cfg = ServoConfig(method="orb")
+    d = make_run_dir(tmp_path / "x", cfg, make_records(cfg), traj=False)
+    config = json.loads((d / "config.json").read_text())
+    edit(config)
+    (d / "config.json").write_text(json.dumps(config))
+    code, _, err = run_cli(["report", str(d), "--out", str(tmp_path / "rep")], capsys)
+    assert_one_line_error(code, err, "config.json", message)
+    assert not (tmp_path / "rep").exists()
+
+
+def test_runs_of_another_method_in_a_directory_are_refused(tmp_path):
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    recs = make_records(orb) + [{**r, "run": r["run"] + 10} for r in make_records(akaze)]
+    d = make_run_dir(tmp_path / "x", orb, recs, traj=False)
+    with pytest.raises(InputFileError, match=r"line 5: a 'akaze' run in a directory of 'orb'"):
+        read_run_dir(d, [])
+
+
+def test_a_partial_row_and_a_column_with_fewer_values_are_noted(tmp_path):
+    cfg = ServoConfig(method="orb")
+    recs = make_records(cfg)
+    recs[0]["ape_cm"] = None  # a converged run without its APE
+    d = make_run_dir(tmp_path / "x", cfg, recs, traj=False)
+    config = json.loads((d / "config.json").read_text())
+    config["poses"] = {"n": 10}
+    (d / "config.json").write_text(json.dumps(config))
+    (g,), notes = groups_of(d)
+    assert f"{d}: 1 of 3 converged runs have no ape_cm; its figures are over the other 2" in notes
+    assert f"{d}: 4 of the 10 poses finished (a partial row: its figures are over these " \
+        "runs only)" in notes  # fmt: skip
+    assert table1([g], with_paper=False)["summaries"][g.label]["ape_cm"][0] == pytest.approx(3.5)
+
+
+def test_a_report_that_fails_half_way_leaves_out_as_it_was(tmp_path, monkeypatch):
+    from vitvs_cli.report import index
+
+    cfg = ServoConfig(method="orb")
+    d = make_run_dir(tmp_path / "runs", cfg, make_records(cfg), traj=False)
+    out = tmp_path / "rep"
+    write_report([d], out)
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    assert "index.md" in before and "end_errors.png" in before
+    make_records_2 = make_records(cfg, rows=ROWS[:2])
+    make_run_dir(tmp_path / "runs", cfg, make_records_2, traj=False)  # other content
+
+    def broken(*args):
+        raise RuntimeError("plot failed")
+
+    monkeypatch.setattr(index, "plot_end_errors", broken)
+    with pytest.raises(RuntimeError, match="plot failed"):
+        write_report([d], out)
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep", "runs"]  # no staging left
+    monkeypatch.undo()
+    res = write_report([d], out)
+    assert "| 2 (2 conv.) |" in (out / "table1.md").read_text()
+    assert res.written[0] == out / "index.md" and all(p.parent == out for p in res.written)

@@ -120,6 +120,8 @@ class ServoRunRecord(Record):
         "ape_deg",
         "length_ratio",
     )
+    #: the MEASURES every run has (a start, a length): never None
+    ALWAYS_MEASURED = ("iterations", "initial_error_m", "initial_error_deg")
 
     run: int
     label: str

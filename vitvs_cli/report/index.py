@@ -24,7 +24,10 @@ Table I and II (quoted), table1_vs_paper.{md,csv} and convergence_vs_paper.png.
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import tempfile
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,7 +97,24 @@ def write_report(
     if not groups and not trials and not timings:
         where = ", ".join(str(p) for p in (found.run_dirs + found.trial_files + found.timing_files))
         raise InputFileError(where or out, "no finished runs, trials or timings in these logs")
-    out.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # everything is drawn into a folder beside --out and moved in only when all of it is
+    # written: a report that fails half-way leaves --out as it was (no mix of two reports)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        written, notes = _write_all(
+            stage, run_dirs, groups, trials, timings, found, notes, with_paper, sample
+        )
+        out.mkdir(exist_ok=True)
+        for f in written:
+            os.replace(f, out / f.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return ReportResult(out, [out / f.name for f in written], notes)
+
+
+def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper, sample):
+    """Every table, plot and index.md of the report into the folder `out`; (files, notes)."""
     written: list[Path] = []
 
     def text(name: str, s: str) -> None:
@@ -249,4 +269,4 @@ def write_report(
     notes_md = ["## Notes\n"] + ([f"- {n}" for n in notes] or ["- none"]) + [""]
     text("index.md", "\n".join(idx + notes_md + body))
     written.insert(0, written.pop())  # index.md first
-    return ReportResult(out, written, notes)
+    return written, notes

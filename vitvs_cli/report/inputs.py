@@ -63,15 +63,108 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
         raise InputFileError(cfg_file, f"expected a JSON object, got {type(config).__name__}")
     if config is None or not isinstance(config.get("servo"), dict):
         raise InputFileError(cfg_file, 'not a servo-sim configuration (no "servo" section)')
+    _check_config(cfg_file, config)
+    method = config["servo"].get("method")
     records = []
+    labels: dict[str, int] = {}
     for f in sorted(path.glob("runs*.jsonl")):
         for i, rec in read_jsonl(f, notes):
             _require_record(f, i, rec, ServoRunRecord)
             # the id sorts, the flag counts
             check_record_fields(f, i, rec, ServoRunRecord.ID, ServoRunRecord.OK)
             _check_metrics(f, i, rec)
+            _check_fields(f, i, rec)
+            if method is not None and rec.get("method", method) != method:
+                raise InputFileError(
+                    f,
+                    f"line {i}: a {rec['method']!r} run in a directory of {method!r} runs "
+                    "(config.json); one directory holds one configuration",
+                )
+            if isinstance(rec.get("label"), str):
+                labels[rec["label"]] = labels.get(rec["label"], 0) + 1
             records.append({**rec, "_dir": str(path)})
+    if len(labels) > 1:
+        notes.append(
+            f"{path}: its runs carry {len(labels)} labels "
+            f"({'; '.join(f'{k!r} x{v}' for k, v in labels.items())}; written by several "
+            "versions?); the row is named by the first"
+        )
+    _note_missing_measures(path, records, notes)
     return RunDir(path, config, records)
+
+
+#: servo settings that `report` reads itself (labels, sorting, the alpha sweep): their types
+_SERVO_TYPES = {
+    "method": (str,),
+    "backbone": (str, type(None)),
+    "perturb": (str, type(None)),
+    "protocol": (str,),
+    "texture_filter": (str,),
+    "rotation_compensation": (bool,),
+    "alpha": (int, float),
+}
+
+
+def _check_config(cfg_file: Path, config: dict) -> None:
+    """The sections and settings of config.json that `report` reads have the types the
+    simulator writes; InputFileError naming the file and the key otherwise."""
+    scene = config.get("scene")
+    if scene is not None and not isinstance(scene, dict):
+        raise InputFileError(cfg_file, f'"scene" must be an object, got {type(scene).__name__}')
+    servo = config["servo"]
+    for key, types in _SERVO_TYPES.items():
+        if key not in servo:
+            continue
+        v = servo[key]
+        bad = not isinstance(v, types) or (bool not in types and isinstance(v, bool))
+        if not bad and key == "alpha":
+            bad = not math.isfinite(v)
+        if bad:
+            raise InputFileError(cfg_file, f"servo.{key} has the wrong type: {v!r}")
+
+
+def _check_fields(path: Path, lineno: int, rec: dict) -> None:
+    """The non-metric fields `report` reads: stop_reason a string, time_per_iteration_ms an
+    object of stage -> finite milliseconds >= 0 (or null), method and label strings."""
+    if not isinstance(rec["stop_reason"], str):
+        raise InputFileError(
+            path, f"line {lineno}: stop_reason must be a string, got {rec['stop_reason']!r}"
+        )
+    for k in ("method", "label"):
+        if k in rec and not isinstance(rec[k], str):
+            raise InputFileError(path, f"line {lineno}: {k} must be a string, got {rec[k]!r}")
+    for k in ServoRunRecord.ALWAYS_MEASURED:
+        if rec.get(k) is None:
+            raise InputFileError(path, f"line {lineno}: {k} is null (every run has one)")
+    t = rec.get("time_per_iteration_ms")
+    if t is None:
+        return
+    if not isinstance(t, dict):
+        raise InputFileError(
+            path, f"line {lineno}: time_per_iteration_ms must be an object, got {t!r}"
+        )
+    for stage, v in t.items():
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise InputFileError(
+                path,
+                f"line {lineno}: time_per_iteration_ms.{stage} must be a finite number >= 0 "
+                f"or null, got {v!r}",
+            )
+
+
+def _note_missing_measures(path: Path, records: list[dict], notes: list[str]) -> None:
+    """A note for every measure that some converged runs lack: its mean and std are over
+    the others, so the table's n (all converged runs) is not that column's n."""
+    conv = [r for r in records if r.get("converged")]
+    for k in ServoRunRecord.MEASURES:
+        n = sum(r.get(k) is None for r in conv)
+        if n:
+            notes.append(
+                f"{path}: {n} of {len(conv)} converged runs have no {k}; its figures are over "
+                f"the other {len(conv) - n}"
+            )
 
 
 def _check_metrics(path: Path, lineno: int, rec: dict) -> None:
@@ -330,7 +423,8 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
         if dup:
             notes.append(
                 f"{rd.path}: {dup} run(s) already read for the same configuration and seed "
-                "(another shard or directory); counted once"
+                "(the same run number twice in this directory, or in another shard or "
+                "directory); counted once, as first read"
             )
     out = []
     for g in sorted(groups.values(), key=lambda g: _sort_key(g.config)):
@@ -338,6 +432,12 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
             notes.append(f"{', '.join(map(str, g.dirs))}: no finished runs; row skipped")
             continue
         g.records.sort(key=lambda r: (json.dumps(r.get("_seed")), r["run"]))
+        planned = _planned_poses(run_dirs, g)
+        if planned is not None and len(g.records) < planned:
+            notes.append(
+                f"{', '.join(map(str, g.dirs))}: {len(g.records)} of the {planned} poses "
+                "finished (a partial row: its figures are over these runs only)"
+            )
         if len(g.versions) > 1:
             notes.append(
                 f"{', '.join(map(str, g.dirs))}: runs of one configuration written by vitvs "
@@ -357,6 +457,18 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
     for g, label in zip(out, labels, strict=True):
         g.label = label
     return out
+
+
+def _planned_poses(run_dirs: list[RunDir], g: ServoGroup) -> int | None:
+    """The most poses any of a row's directories was started for (config.json "poses.n");
+    None where none says (older directories)."""
+    ns = []
+    for rd in run_dirs:
+        poses = rd.config.get("poses")
+        n = poses.get("n") if isinstance(poses, dict) else None
+        if rd.path in g.dirs and isinstance(n, int) and not isinstance(n, bool) and n > 0:
+            ns.append(n)
+    return max(ns) if ns else None
 
 
 def _poster_name(scene) -> str:

@@ -41,7 +41,10 @@ def _colors(n: int) -> list:
 
 
 def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool, path: Path):
-    items = [(g.label, 100 * summaries[g.label]["convergence_rate"], False) for g in groups]
+    items = [
+        (f"{g.label} (n={len(g.records)})", 100 * summaries[g.label]["convergence_rate"], False)
+        for g in groups
+    ]
     if with_paper:
         items += [
             (r.label, r.cell("convergence_pct")[0], True)
