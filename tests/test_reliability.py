@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -44,6 +44,7 @@ from vitvs_cli.io import (
     write_json,
 )
 from vitvs_cli.matching import match_descriptors
+from vitvs_cli.records import Record
 
 SIFT = ["--backbone", "dense-sift"]
 REPO = Path(__file__).resolve().parents[1]
@@ -73,20 +74,17 @@ def strict_json(text: str):
 
 # A tiny experiment for the runner ----------------------------------------------------------
 @dataclass
-class Rec:
+class Rec(Record):
+    KIND = "test"
+    SCHEMA_VERSION = 1
+    ID = "run"
+    OK = "converged"
+    READABLE = ("run", "converged")
+
     run: int
     converged: bool
     value: float
     iterations: int = 1
-    ID = "run"
-    OK = "converged"
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @staticmethod
-    def schema() -> dict:
-        return {"kind": "test", "version": 1}
 
 
 class World:
@@ -260,8 +258,8 @@ def test_4_negative_seed_is_one_line(cmd, tmp_path, capfd):
 @pytest.mark.parametrize(
     "edit, needle",
     [
-        (lambda r: r.pop("run"), "no 'run'"),
-        (lambda r: r.pop("converged"), "no 'converged'"),
+        (lambda r: r.pop("run"), r"not a test record \(missing run\)"),
+        (lambda r: r.pop("converged"), r"\(missing converged\)"),
         (lambda r: r.update(run="2"), "'run' must be an integer"),
         (lambda r: r.update(converged="yes"), "'converged' must be true or false"),
     ],

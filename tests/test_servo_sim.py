@@ -177,6 +177,20 @@ def test_cli_resume_shards_and_outputs(tmp_path, capsys):
     code, o, _ = run(["servo-sim", "--method", "pbvs", "--poses", "4", "-o", str(out)], capsys)
     assert code == 0 and "skipped 3 run(s)" in o
     assert [r["run"] for r in read_runs(out)] == [0, 1, 2, 3]
+    # a whole last line without its newline (an editor's save) is a finished run: kept
+    f.write_text(f.read_text().rstrip("\n"))
+    code, o, _ = run(["servo-sim", "--method", "pbvs", "--poses", "4", "-o", str(out)], capsys)
+    assert code == 0 and "skipped 4 run(s)" in o
+    assert [r["run"] for r in read_runs(out)] == [0, 1, 2, 3] and f.read_text().endswith("}\n")
+    # a logged run whose values a summary cannot read: a one-line error, nothing appended
+    lines = f.read_text().splitlines(keepends=True)
+    lines[1] = json.dumps({**json.loads(lines[1]), "end_error_mm": "abc"}) + "\n"
+    f.write_text("".join(lines))
+    code, o, err = run(["servo-sim", "--method", "pbvs", "--poses", "5", "-o", str(out)], capsys)
+    assert code == 2 and err.strip().splitlines() == [
+        f"vitvs: error: {f}: line 2: end_error_mm must be a finite number >= 0 or null, got 'abc'"
+    ]
+    assert f.read_text() == "".join(lines)
 
 
 def test_cli_orb_records_rrd(tmp_path, capsys):

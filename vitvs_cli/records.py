@@ -14,8 +14,12 @@ Each class's ID, OK, OPTIONAL and READABLE are checked against its fields at imp
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
+
+from .errors import InputFileError
 
 
 class Record:
@@ -61,6 +65,36 @@ class Record:
     def schema(cls) -> dict:
         """For config.json: which records the directory holds."""
         return {"kind": cls.KIND, "version": cls.SCHEMA_VERSION}
+
+    # Reading a line back: InputFileError naming file and line, never a KeyError later
+    @classmethod
+    def require_readable(cls, path: Path, lineno: int, obj: dict) -> None:
+        """The line has the readable subset of the fields (readable())."""
+        missing = [n for n in cls.readable() if n not in obj]
+        if missing:
+            raise InputFileError(
+                path, f"line {lineno}: not a {cls.KIND} record (missing {', '.join(missing)})"
+            )
+
+    @classmethod
+    def check_line(cls, path: Path, lineno: int, obj: dict) -> None:
+        """A line read back from a log: the readable fields, an integer id (ID) >= 0, a
+        true/false outcome (OK), and the values a reader uses of the right type
+        (check_values)."""
+        cls.require_readable(path, lineno, obj)
+        problems = []
+        v = obj[cls.ID]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            problems.append(f"{cls.ID!r} must be an integer >= 0, got {v!r}")
+        if not isinstance(obj[cls.OK], bool):
+            problems.append(f"{cls.OK!r} must be true or false, got {obj[cls.OK]!r}")
+        if problems:
+            raise InputFileError(path, f"line {lineno}: not a valid record ({'; '.join(problems)})")
+        cls.check_values(path, lineno, obj)
+
+    @classmethod
+    def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
+        """The types of the values a reader uses (none beyond ID and OK here)."""
 
 
 def rotation_record(result, **extra) -> dict:
@@ -145,6 +179,45 @@ class ServoRunRecord(Record):
     perturb_texture: int | None = None
     perturb_wrapped_fraction: float | None = None
     refine: dict | None = None
+
+    @classmethod
+    def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
+        """Each of MEASURES a finite number >= 0 or null (ALWAYS_MEASURED never null), a
+        converged run with its end errors, stop_reason (and method, label) strings,
+        time_per_iteration_ms an object of stage -> finite milliseconds >= 0 or null."""
+
+        def bad(what: str) -> InputFileError:
+            return InputFileError(path, f"line {lineno}: {what}")
+
+        for k in cls.MEASURES:
+            v = obj.get(k)
+            if v is None:
+                if k in cls.ALWAYS_MEASURED:
+                    raise bad(f"{k} is null (every run has one)")
+                continue
+            if not _finite_nonnegative(v):
+                raise bad(f"{k} must be a finite number >= 0 or null, got {v!r}")
+        if obj.get("converged") and (
+            obj.get("end_error_mm") is None or obj.get("end_error_deg") is None
+        ):
+            raise bad("a converged run without its end error")
+        for k in ("stop_reason", "method", "label"):
+            if k in obj and not isinstance(obj[k], str):
+                raise bad(f"{k} must be a string, got {obj[k]!r}")
+        t = obj.get("time_per_iteration_ms")
+        if t is None:
+            return
+        if not isinstance(t, dict):
+            raise bad(f"time_per_iteration_ms must be an object, got {t!r}")
+        for stage, v in t.items():
+            if v is not None and not _finite_nonnegative(v):
+                raise bad(
+                    f"time_per_iteration_ms.{stage} must be a finite number >= 0 or null, got {v!r}"
+                )
+
+
+def _finite_nonnegative(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v) and v >= 0
 
 
 @dataclass

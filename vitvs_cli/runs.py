@@ -94,8 +94,8 @@ class World(Protocol):
 class Experiment(Protocol):
     """What servo-sim and grasp-sim supply to `run_batch` (picklable: workers rebuild it).
 
-    record_type: the records.* class of its records (ID, OK fields). prefix: of the log and
-    item files. config_keys: the config.json sections that must match to resume. extend: a
+    record_type: the records.Record class of its records (ID, OK, check_line). prefix: of the
+    log and item files. config_keys: the config.json sections that must match to resume. extend: a
     section whose "n" may grow on resume (more items of the same recipe), or None.
     """
 
@@ -152,23 +152,6 @@ def log_file(out: Path, shard: tuple[int, int] | None, prefix: str = "runs") -> 
     return out / f"{prefix}-shard{shard[0]}of{shard[1]}.jsonl"
 
 
-def check_record_fields(path: Path, lineno: int, obj: dict, id_key: str, ok_key: str) -> None:
-    """A logged record must have an integer id (`id_key`) and a true/false outcome
-    (`ok_key`); InputFileError naming the file and line otherwise (never a KeyError later)."""
-    problems = []
-    v = obj.get(id_key)
-    if id_key not in obj:
-        problems.append(f"no {id_key!r}")
-    elif isinstance(v, bool) or not isinstance(v, int) or v < 0:
-        problems.append(f"{id_key!r} must be an integer >= 0, got {v!r}")
-    if ok_key not in obj:
-        problems.append(f"no {ok_key!r}")
-    elif not isinstance(obj[ok_key], bool):
-        problems.append(f"{ok_key!r} must be true or false, got {obj[ok_key]!r}")
-    if problems:
-        raise InputFileError(path, f"line {lineno}: not a valid record ({'; '.join(problems)})")
-
-
 def read_records(
     out: Path,
     notes: list[str] | None = None,
@@ -177,8 +160,8 @@ def read_records(
 ) -> list[dict]:
     """All records in a directory (every shard's `<prefix>*.jsonl`). A partial last line (a
     run killed mid-write) is skipped with a note naming the file; any other bad line is an
-    error. With `record_type` (a records.* class), each record's ID and OK fields are
-    checked (check_record_fields)."""
+    error. With `record_type` (a records.* class), each line is checked as a reader checks
+    it (Record.check_line: fields, id, outcome and the values' types)."""
     from .io import read_jsonl
 
     notes = [] if notes is None else notes
@@ -186,7 +169,7 @@ def read_records(
     for f in sorted(Path(out).glob(f"{prefix}*.jsonl")):
         for i, r in read_jsonl(f, notes):
             if record_type is not None:
-                check_record_fields(f, i, r, record_type.ID, record_type.OK)
+                record_type.check_line(f, i, r)
             out_records.append(r)
     return out_records
 
@@ -396,12 +379,24 @@ def append_record(path: Path, record: dict) -> None:
 
 
 def truncate_partial_line(path: Path) -> None:
-    """An item killed mid-write leaves a line without its newline: drop it before appending."""
+    """An item killed mid-write leaves a line without its newline: drop it before appending.
+    A last line that is whole JSON without its newline (an editor's save, a copy) is a
+    finished item that read_records counted: it gets its newline instead."""
     if not path.exists():
         return
     data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        path.write_bytes(data[: data.rfind(b"\n") + 1])
+    if not data or data.endswith(b"\n"):
+        return
+    cut = data.rfind(b"\n") + 1
+    try:
+        whole = isinstance(json.loads(data[cut:]), dict)
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError
+        whole = False
+    if whole:
+        with open(path, "ab") as f:
+            f.write(b"\n")
+    else:
+        path.write_bytes(data[:cut])
 
 
 # Recording ----------------------------------------------------------------------------------

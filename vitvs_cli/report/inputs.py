@@ -22,8 +22,8 @@ from pathlib import Path
 
 from ..errors import InputFileError, VitvsUsageError
 from ..io import read_jsonl
-from ..records import GraspTrialRecord, Record, ServoRunRecord
-from ..runs import HASHED_SUFFIX, check_record_fields, comparable, with_added_options
+from ..records import GraspTrialRecord, ServoRunRecord
+from ..runs import HASHED_SUFFIX, comparable, with_added_options
 
 #: servo fields that do not define a row: runs differing only in these are pooled.
 POOLED_FIELDS = ("seed",)
@@ -38,11 +38,6 @@ def _require(path: Path, lineno: int, obj: dict, names: tuple[str, ...], what: s
     missing = [n for n in names if n not in obj]
     if missing:
         raise InputFileError(path, f"line {lineno}: not a {what} (missing {', '.join(missing)})")
-
-
-def _require_record(path: Path, lineno: int, obj: dict, record: type[Record]) -> None:
-    """The line has the readable subset of `record`'s fields (records.Record.readable)."""
-    _require(path, lineno, obj, record.readable(), f"{record.KIND} record")
 
 
 @dataclass
@@ -69,11 +64,7 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
     labels: dict[str, int] = {}
     for f in sorted(path.glob("runs*.jsonl")):
         for i, rec in read_jsonl(f, notes):
-            _require_record(f, i, rec, ServoRunRecord)
-            # the id sorts, the flag counts
-            check_record_fields(f, i, rec, ServoRunRecord.ID, ServoRunRecord.OK)
-            _check_metrics(f, i, rec)
-            _check_fields(f, i, rec)
+            ServoRunRecord.check_line(f, i, rec)  # the id sorts, the flag counts
             if method is not None and rec.get("method", method) != method:
                 raise InputFileError(
                     f,
@@ -123,37 +114,6 @@ def _check_config(cfg_file: Path, config: dict) -> None:
             raise InputFileError(cfg_file, f"servo.{key} has the wrong type: {v!r}")
 
 
-def _check_fields(path: Path, lineno: int, rec: dict) -> None:
-    """The non-metric fields `report` reads: stop_reason a string, time_per_iteration_ms an
-    object of stage -> finite milliseconds >= 0 (or null), method and label strings."""
-    if not isinstance(rec["stop_reason"], str):
-        raise InputFileError(
-            path, f"line {lineno}: stop_reason must be a string, got {rec['stop_reason']!r}"
-        )
-    for k in ("method", "label"):
-        if k in rec and not isinstance(rec[k], str):
-            raise InputFileError(path, f"line {lineno}: {k} must be a string, got {rec[k]!r}")
-    for k in ServoRunRecord.ALWAYS_MEASURED:
-        if rec.get(k) is None:
-            raise InputFileError(path, f"line {lineno}: {k} is null (every run has one)")
-    t = rec.get("time_per_iteration_ms")
-    if t is None:
-        return
-    if not isinstance(t, dict):
-        raise InputFileError(
-            path, f"line {lineno}: time_per_iteration_ms must be an object, got {t!r}"
-        )
-    for stage, v in t.items():
-        if v is None:
-            continue
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-            raise InputFileError(
-                path,
-                f"line {lineno}: time_per_iteration_ms.{stage} must be a finite number >= 0 "
-                f"or null, got {v!r}",
-            )
-
-
 def _note_missing_measures(path: Path, records: list[dict], notes: list[str]) -> None:
     """A note for every measure that some converged runs lack: its mean and std are over
     the others, so the table's n (all converged runs) is not that column's n."""
@@ -165,23 +125,6 @@ def _note_missing_measures(path: Path, records: list[dict], notes: list[str]) ->
                 f"{path}: {n} of {len(conv)} converged runs have no {k}; its figures are over "
                 f"the other {len(conv) - n}"
             )
-
-
-def _check_metrics(path: Path, lineno: int, rec: dict) -> None:
-    """A metric of a run line is a finite number >= 0 or null; a converged run has its end
-    errors. InputFileError naming file and line otherwise (never a table of impossible values)."""
-    for k in ServoRunRecord.MEASURES:
-        v = rec.get(k)
-        if v is None:
-            continue
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-            raise InputFileError(
-                path, f"line {lineno}: {k} must be a finite number >= 0 or null, got {v!r}"
-            )
-    if rec.get("converged") and (
-        rec.get("end_error_mm") is None or rec.get("end_error_deg") is None
-    ):
-        raise InputFileError(path, f"line {lineno}: a converged run without its end error")
 
 
 def _read_config(cfg_file: Path) -> dict | list | None:
@@ -560,7 +503,7 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
         cfg, seed = _trials_config(f)
         key = None if cfg is None else json.dumps(cfg, sort_keys=True, default=str)
         for i, rec in read_jsonl(f, notes):
-            _require_record(f, i, rec, GraspTrialRecord)
+            GraspTrialRecord.require_readable(f, i, rec)
             task = GraspTrialRecord.task_of(rec)  # an older "box_lifting" is "box"
             backbone = str(rec["backbone"])
             ident = (key, json.dumps(seed), backbone, task, str(rec["category"]))
