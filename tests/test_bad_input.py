@@ -73,6 +73,11 @@ def broken(tmp_path_factory, pair):
     np.save(b / "depth_nan.npy", np.full((240, 320), np.nan, np.float32))
     np.save(b / "depth_neg.npy", np.full((240, 320), -1.0, np.float32))
     np.save(b / "depth_inf.npy", np.full((240, 320), np.inf, np.float32))
+    np.save(b / "depth_complex.npy", np.full((240, 320), 0.6 + 0.1j, np.complex64))
+    np.save(b / "depth_huge.npy", np.full((240, 320), 1e40, np.float64))  # inf as float32
+    neginf = np.full((240, 320), 0.6, np.float32)
+    neginf[:, :5] = -np.inf
+    np.save(b / "depth_neginf.npy", neginf)
     write_image(b / "one.png", d[:1, :1])
     (b / "isdir.json").mkdir()
     with open(b / "archive.npy", "wb") as f:  # an .npz archive named .npy
@@ -180,6 +185,13 @@ CASES = [
     _depth_case("match-depth-nan", "depth_nan.npy", "K.json", "depth_nan.npy: no valid depth"),
     _depth_case("match-depth-inf", "depth_inf.npy", "K.json", "depth_inf.npy: no valid depth"),
     _depth_case("match-depth-negative", "depth_neg.npy", "K.json", "depth_neg.npy: negative"),
+    _depth_case(
+        "match-depth-neginf", "depth_neginf.npy", "K.json", "depth_neginf.npy: negative depth"
+    ),
+    _depth_case(
+        "match-depth-complex", "depth_complex.npy", "K.json", "integer or float depth array"
+    ),
+    _depth_case("match-depth-huge", "depth_huge.npy", "K.json", "depth_huge.npy: depth of 1e+40"),
     _depth_case("match-K-string", "depth_ok.npy", "K_str.json", "fx must be a number, got '250'"),
     (
         "match-refine-shift-huge",

@@ -123,6 +123,20 @@ def test_match_without_depth_at_the_pairs_writes_no_twist(files, capsys):
     assert doc["twist"] is None and doc["ibvs_ok"] is False
 
 
+def test_match_of_two_image_sizes_refines_without_a_traceback(files, capsys):
+    """A current image cropped smaller than the desired one: the default local refinement
+    runs (OpenCV's Lucas-Kanade wants one size: it is given padded images)."""
+    c = cv2.imread(str(files / "c.png"))
+    cv2.imwrite(str(files / "crop.png"), c[40:440, 60:580])
+    argv = ["match", str(files / "d.png"), str(files / "crop.png"), *SIFT]
+    code, out, err = run([*argv, "-o", str(files / "m.npz")], capsys)
+    assert code == 0, err
+    assert "refine local" in out and "Traceback" not in err
+    z = np.load(files / "m.npz")
+    cur = z["current_px"]
+    assert len(cur) > 0 and (cur[:, 0] <= 519).all() and (cur[:, 1] <= 399).all()
+
+
 def test_match_of_featureless_images_warns_that_it_found_no_pairs(files, capsys):
     write_image(files / "grey.png", np.full((480, 640, 3), 128, np.uint8))
     argv = ["match", str(files / "grey.png"), str(files / "grey.png"), *SIFT]

@@ -161,6 +161,24 @@ def test_local_recovers_a_subpixel_translation(method):
     np.testing.assert_allclose(est, shift, atol=0.1)
 
 
+@pytest.mark.parametrize("method", ["lk", "ncc"])
+def test_local_refines_between_images_of_two_sizes(method):
+    """A current image cropped smaller than the desired one (vitvs match on any pair): the
+    shift is recovered as on equal sizes (OpenCV's Lucas-Kanade wants one size)."""
+    shift = np.array([2.3, -1.6])
+    d, c = _shifted(shift)
+    c = c[:200, :260]
+    u, v = np.meshgrid(np.arange(40.0, 221.0, 20.0), np.arange(40.0, 161.0, 20.0))
+    d_px = np.stack([u.ravel(), v.ravel()], axis=1)
+    coarse = Correspondences(d_px, d_px.copy(), np.ones(len(d_px)), len(d_px))
+    patch = np.array([14.0 * 320 / 308, 14.0 * 240 / 308])
+    cfg = RefineConfig(mode="local", local_method=method, local_median=0)
+    fine, ok = refine_local(to_grey(d), to_grey(c), coarse, patch, cfg)
+    assert ok.mean() > 0.8
+    est = np.median(fine.current_px - fine.desired_px, axis=0)
+    np.testing.assert_allclose(est, shift, atol=0.1)
+
+
 def test_ncc_margin_rejects_a_repeated_pattern():
     # a pattern repeating every 7 px both ways: the template correlates as well one period
     # away, so the margin test drops every pair; the textured poster passes

@@ -211,11 +211,20 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
             raise InputFileError(path, f"cannot read as .npy ({type(e).__name__}: {e})") from None
         if not isinstance(d, np.ndarray):
             raise InputFileError(path, "expected a .npy array, got an .npz archive")
-        if d.ndim != 2 or not np.issubdtype(d.dtype, np.number):
-            raise InputFileError(
-                path, f"expected a 2-D numeric depth array, got {d.shape} {d.dtype}"
-            )
         integer = np.issubdtype(d.dtype, np.integer)
+        if d.ndim != 2 or not (integer or np.issubdtype(d.dtype, np.floating)):
+            raise InputFileError(
+                path, f"expected a 2-D integer or float depth array, got {d.shape} {d.dtype}"
+            )
+        if np.any(d < 0):  # -inf too (NaN compares false: unknown)
+            raise InputFileError(
+                path, f"negative depth (min {float(d.min()):g} m); depth is metric Z >= 0"
+            )
+        finite = d[np.isfinite(d)]
+        if finite.size and float(finite.max()) > float(np.finfo(np.float32).max):
+            raise InputFileError(
+                path, f"depth of {float(finite.max()):g} m is beyond float32 (metres expected)"
+            )
         d = d.astype(np.float32)
         _check_depth_unit(path, d, integer)
     else:

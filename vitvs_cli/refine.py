@@ -594,6 +594,7 @@ def refine_local(
 def _track_lk(desired_grey, current_grey, desired_px, current_px, config, levels=None):
     """Forward (desired -> current, from current_px) and backward Lucas-Kanade.
     Returns (current points (N, 2), ok (N,), 1 - fb error / max_fb_error (N,))."""
+    desired_grey, current_grey = _same_size(desired_grey, current_grey)
     win = (config.lk_window, config.lk_window)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01)
     p0 = desired_px.astype(np.float32).reshape(-1, 1, 2)
@@ -611,6 +612,19 @@ def _track_lk(desired_grey, current_grey, desired_px, current_px, config, levels
     fb = np.linalg.norm(back.reshape(-1, 2) - p0.reshape(-1, 2), axis=1).astype(np.float64)
     ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb <= config.max_fb_error)
     return cur, ok, 1.0 - fb / config.max_fb_error
+
+
+def _same_size(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two images padded at the bottom and right (edge pixels repeated) to one size, as
+    OpenCV's Lucas-Kanade needs: pixel coordinates are unchanged."""
+    if a.shape == b.shape:
+        return a, b
+    h, w = max(a.shape[0], b.shape[0]), max(a.shape[1], b.shape[1])
+
+    def pad(x):
+        return cv2.copyMakeBorder(x, 0, h - x.shape[0], 0, w - x.shape[1], cv2.BORDER_REPLICATE)
+
+    return pad(a), pad(b)
 
 
 def _polish_lk(desired_grey, current_grey, desired_px, current_px, config):
