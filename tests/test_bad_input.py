@@ -265,8 +265,8 @@ CASES = [
     ("servo-no-config", [*PBVS, "-o", "{b}/noconfig"], 2, "config.json: missing"),
     ("servo-config-list", [*PBVS, "-o", "{b}/configlist"], 2, "expected a JSON object"),
     ("servo-run-string", [*PBVS, "-o", "{b}/runstr"], 2, "'run' must be an integer"),
-    ("servo-no-run", [*PBVS, "-o", "{b}/norun"], 2, "no 'run'"),
-    ("servo-no-converged", [*PBVS, "-o", "{b}/noconv"], 2, "no 'converged'"),
+    ("servo-no-run", [*PBVS, "-o", "{b}/norun"], 2, "record (missing run)"),
+    ("servo-no-converged", [*PBVS, "-o", "{b}/noconv"], 2, "record (missing converged)"),
     ("servo-other-config", [*PBVS, "--gain", "0.5", "-o", "{b}/runs_ok"], 2, "another"),
     ("servo-out-under-file", [*PBVS, "-o", "{b}/file/s"], 2, "file/s"),
     (

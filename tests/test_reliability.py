@@ -282,6 +282,24 @@ def test_4_config_that_is_not_an_object_is_refused(tmp_path):
         batch(out, Exp(n=1))
 
 
+def test_4_an_edited_item_count_is_refused(tmp_path):
+    class Grows(Exp):
+        extend = "poses"
+
+        def resolved_config(self) -> dict:
+            return {"servo": {"gain": self.gain}, "poses": {"n": self.n}}
+
+    out = tmp_path / "r"
+    batch(out, Grows(n=1))
+    cfg = json.loads((out / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**cfg, "poses": {"n": "abc"}}))
+    with pytest.raises(InputFileError, match=r"config.json: poses.n must be an integer >= 0, got"):
+        batch(out, Grows(n=2))
+    (out / "config.json").write_text(json.dumps(cfg))
+    assert batch(out, Grows(n=2)).skipped == 1
+    assert json.loads((out / "config.json").read_text())["poses"] == {"n": 2}
+
+
 # 5. write all or nothing ---------------------------------------------------------------------
 def test_5_write_all_removes_what_it_wrote_when_one_fails(tmp_path):
     def fail():

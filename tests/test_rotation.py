@@ -203,6 +203,13 @@ def test_the_fine_roll_is_the_default_where_it_was_measured():
         assert ServoConfig(method=other).controller.rotation_fine is False, other
     assert ServoConfig(rotation_compensation=False).controller.rotation_fine is False
     assert ServoConfig(rotation_fine=True, refine="none").label.count("fine roll") == 1
+    for other in ("orb", "pbvs"):  # asked for where it cannot run: refused, never recorded
+        with pytest.raises(ConfigError, match="--rotation-fine rolls after rotation comp"):
+            ServoConfig(method=other, rotation_fine=True)
+    with pytest.raises(ConfigError, match="--rotation-fine"):
+        ServoConfig(rotation_compensation=False, rotation_fine=True)
+    with pytest.raises(ConfigError, match="--refine local is the ViT-VS controller's"):
+        ServoConfig(method="pbvs", refine="local")
     # grasp-sim: off unless asked for (README, "The fine roll")
     assert GraspConfig().controller.rotation_fine is False
     assert GraspConfig(rotation_fine=True).controller.rotation_fine is True

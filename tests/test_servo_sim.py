@@ -686,8 +686,8 @@ def test_a_directory_written_before_an_option_existed_resumes_and_reports_as_one
     notes: list[str] = []
     groups = group_runs([read_run_dir(out, notes), read_run_dir(new, notes)], notes)
     assert len(groups) == 1 and len(groups[0].dirs) == 2
-    code, _, err = run([*args, "--rotation-fine"], capsys)  # asked for: another configuration
-    assert code == 2 and "rotation_fine" in err
+    code, _, err = run([*args, "--rotation-fine"], capsys)  # asked for: refused (pbvs: never)
+    assert code == 2 and "--rotation-fine rolls after rotation compensation" in err
     # vitvs on a dense backbone rolls finely by default: an old directory of it resumes only
     # where the old behaviour is asked for
     out = tmp_path / "old_vitvs"

@@ -527,6 +527,16 @@ class ServoConfig(StrictConfig):
         if c.rotation_fine is None:  # the default: only where the rotation is compensated
             c = c.replace(rotation_fine=c.fine_roll and self.compensates_rotation)
         object.__setattr__(self, "controller", c)
+        if self.method != "vitvs" and c.refine != "none":
+            raise ConfigError(
+                f"--refine {c.refine} is the ViT-VS controller's; --method {self.method} does "
+                "not refine (use --method vitvs)"
+            )
+        if c.rotation_fine and not self.compensates_rotation:
+            raise ConfigError(
+                "--rotation-fine rolls after rotation compensation, which only --method vitvs "
+                "runs (and not with --no-rotation-compensation)"
+            )
         if self.perturb not in (None, "authors", "clipped"):
             raise ConfigError(f"--perturb must be authors or clipped, got {self.perturb!r}")
         if self.ape_reference is None:
@@ -549,7 +559,7 @@ class ServoConfig(StrictConfig):
             raise ConfigError(f"pose_seed must be >= 0, got {self.pose_seed}")
         if self.method == "dvs":
             self.dvs  # noqa: B018 - validates
-        self.stop_rules  # noqa: B018 - validates (authors: max_iterations >= 300)
+        self.stop_rules()  # validates (authors: max_iterations >= 300)
         _refuse_random_weights(self.controller.weights, "servo-sim")
 
     @property
@@ -568,14 +578,14 @@ class ServoConfig(StrictConfig):
         c = self.controller
         return DvsConfig(gain=self.dvs_gain, alpha=c.alpha, max_velocity=c.max_velocity)
 
-    @property
-    def stop_rules(self):
-        """The stop rules of the protocol for the method (a sim.protocol.StopRules)."""
+    def stop_rules(self, method: str | None = None):
+        """The stop rules of the protocol for the method, or for `method` ("pbvs": the ideal
+        reference of the same run) (a sim.protocol.StopRules)."""
         from .sim.protocol import rules
 
         return rules(
             self.protocol,
-            self.method,
+            self.method if method is None else method,
             max_iterations=self.max_iterations,
             settle_velocity=self.settle_velocity,
             settle_window=self.settle_window,

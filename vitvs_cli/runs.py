@@ -229,9 +229,12 @@ def prepare_dir(
                     "use another --out or --overwrite",
                 )
         ext_old = old.get(extend) if extend is not None else None
-        if extend is not None and new[extend]["n"] > (
-            ext_old.get("n", 0) if isinstance(ext_old, dict) else 0
-        ):
+        n_old = ext_old.get("n", 0) if isinstance(ext_old, dict) else 0
+        if isinstance(n_old, bool) or not isinstance(n_old, int) or n_old < 0:
+            raise InputFileError(
+                cfg_file, f"{extend}.n must be an integer >= 0, got {n_old!r} (edited?)"
+            )
+        if extend is not None and new[extend]["n"] > n_old:
             write_json(cfg_file, {**old, extend: new[extend]})
         return False
     orphans = [

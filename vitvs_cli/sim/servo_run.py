@@ -74,7 +74,7 @@ ROLL_SCORING_PAIRS = 48
 
 def stop_rules(cfg: ServoConfig, method: str | None = None) -> StopRules:
     """The stop rules of cfg's protocol for its method (or `method`: "pbvs" for the reference)."""
-    return cfg.stop_rules if method is None else cfg.replace(method=method).stop_rules
+    return cfg.stop_rules(method)
 
 
 def pbvs_trajectory(T_start: np.ndarray, T_goal: np.ndarray, cfg: ServoConfig) -> np.ndarray:
