@@ -218,6 +218,8 @@ CASES = [
     # rotate
     ("rotate-angles-big", ["rotate", *SIFT, "--angles", "100000"], 2, "at most 360"),
     ("rotate-angles-0", ["rotate", *SIFT, "--angles", "0"], 2, "angles"),
+    # one angle has no rival: nothing to choose, no margin to print
+    ("rotate-angles-1", ["rotate", *SIFT, "--angles", "1"], 2, "at least 2 (one angle"),
     ("rotate-seed", ["rotate", *SIFT, "--seed", "-1"], 2, "seed"),
     ("rotate-cut-jpeg", ["rotate", *SIFT, "{b}/cut.jpg", "{b}/d.png"], 2, "truncated JPEG"),
     ("rotate-out-suffix", ["rotate", *SIFT, "-o", "{w}/r.txt"], 2, "r.txt"),

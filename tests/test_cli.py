@@ -262,7 +262,7 @@ def test_rotate_writes_json_and_rrd(files, capsys):
             ["--depth and --intrinsics"],
         ),
         (lambda f: ["match", *SIFT, "-o", str(f / "out.txt")], 2, ["out.txt", ".npz"]),
-        (lambda f: ["rotate", *SIFT, "--angles", "0"], 2, ["positive integer"]),
+        (lambda f: ["rotate", *SIFT, "--angles", "0"], 2, ["at least 2"]),
         (
             lambda f: ["grasp-sim", "--mask", "sam", "--backbone", "dense-sift"],
             2,

@@ -10,8 +10,9 @@ from vitvs_cli.rotation import candidate_angles, compensate_rotation, rotate_ima
 def test_candidate_angles():
     assert candidate_angles(4) == [0.0, 90.0, 180.0, -90.0]
     assert candidate_angles(8)[:3] == [0.0, 45.0, 90.0]
-    with pytest.raises(Exception, match="positive integer"):
-        candidate_angles(0)
+    for n in (0, 1, True, 2.0):
+        with pytest.raises(Exception, match="at least 2"):
+            candidate_angles(n)
 
 
 def test_rotate_image_is_counter_clockwise():

@@ -593,6 +593,8 @@ def rotate(
         for a, c in res.candidates.items()
     )
     note = "; margin rule fired, 8 angles tried" if res.recheck else ""
+    rivals = sum(math.isfinite(c.score) for c in res.candidates.values()) - 1
+    margin = f"margin {res.margin:.3f}" + ("" if rivals > 0 else ", no other angle scored")
     fine = ""
     if res.fine is not None:
         f = res.fine
@@ -604,7 +606,7 @@ def rotate(
         )
     typer.echo(
         f"{label}: best rotation {res.angle_deg:g} deg, {res.score} score "
-        f"(score/pairs {cands}; margin {res.margin:.3f}{note}){fine}"
+        f"(score/pairs {cands}; {margin}{note}){fine}"
     )
     for p in written:
         typer.echo(f"wrote {p}")

@@ -184,8 +184,9 @@ class RotationResult:
     tried; matches: {angle_deg: all pairs of that rotation}.
 
     score: the score's name; candidates: {angle_deg: CandidateScore}; margin: the winner's
-    relative margin (best - second) / best; recheck: the margin rule fired (check again later);
-    decided: False when the candidates could not be told apart (see `status`).
+    relative margin (best - second) / best (1 when no other candidate scored); recheck: the
+    margin rule fired (check again later); decided: False when the candidates could not be
+    told apart (see `status`).
     fine: the fine roll (RotationConfig.fine, see fine_roll): {"residual_deg", "kept",
     "steps", "score"}, or None when not asked for; roll_deg: the roll to apply, angle_deg plus
     the kept residual.
@@ -244,9 +245,14 @@ def _finite(x):
 
 
 def candidate_angles(n: int = 4) -> list[float]:
-    """N equally spaced angles in (-180, 180], starting at 0: 4 -> [0, 90, 180, -90]."""
-    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise ConfigError(f"number of rotation angles must be a positive integer, got {n!r}")
+    """N equally spaced angles in (-180, 180], starting at 0: 4 -> [0, 90, 180, -90].
+
+    At least 2: a single candidate has nothing to be compared with (no margin, no choice)."""
+    if not isinstance(n, int) or isinstance(n, bool) or n < 2:
+        raise ConfigError(
+            f"number of rotation angles must be an integer of at least 2 (one angle leaves "
+            f"nothing to choose), got {n!r}"
+        )
     out = []
     for i in range(n):
         a = 360.0 * i / n
@@ -541,7 +547,8 @@ def score_candidates(
 
 
 def _rank(cands: dict[float, CandidateScore]) -> tuple[float | None, float, float]:
-    """(best angle or None, best score, relative margin). Ties go to the first angle."""
+    """(best angle or None, best score, relative margin). Ties go to the first angle; the
+    margin is 1 when no other candidate has a score (as against a rival scoring 0)."""
     order = sorted(cands, key=lambda a: -cands[a].score)  # stable: first listed wins ties
     best = order[0]
     s1 = cands[best].score
@@ -583,8 +590,10 @@ def compensate_rotation(
         )
     config = RotationConfig() if config is None else config
     angles = candidate_angles(config.angles) if angles is None else [float(a) for a in angles]
-    if not angles:
-        raise ConfigError("compensate_rotation: no candidate angles")
+    if len(angles) < 2:
+        raise ConfigError(
+            f"compensate_rotation: at least 2 candidate angles are needed, got {angles}"
+        )
     sel, pop = matcher.selection, matcher.population
     fits: dict[float, tuple] = {}
     keep = config.keep_quarter_turn_size
