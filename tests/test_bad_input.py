@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -79,6 +81,16 @@ def broken(tmp_path_factory, pair):
     neginf[:, :5] = -np.inf
     np.save(b / "depth_neginf.npy", neginf)
     write_image(b / "one.png", d[:1, :1])
+    write_image(b / "thin.png", d[:, :3])  # 3 px wide: less than one patch
+    # a PNG whose header claims 100000 x 100000 px: OpenCV refuses to decode it
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0)  # grey, 8 bit
+    png = [(b"IHDR", ihdr), (b"IDAT", zlib.compress(bytes(1000))), (b"IEND", b"")]
+    (b / "huge.png").write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + b"".join(
+            struct.pack(">I", len(x)) + t + x + struct.pack(">I", zlib.crc32(t + x)) for t, x in png
+        )
+    )
     (b / "isdir.json").mkdir()
     with open(b / "archive.npy", "wb") as f:  # an .npz archive named .npy
         np.savez(f, depth=np.ones((240, 320)))
@@ -87,6 +99,7 @@ def broken(tmp_path_factory, pair):
     (b / "K_list.json").write_text("[]\n")
     (b / "K_nan.json").write_text(json.dumps({**k, "fx": float("nan")}))
     (b / "K_str.json").write_text(json.dumps({**k, "fx": "250"}))
+    (b / "K_focal.json").write_text(json.dumps({**k, "fx": 1e-160, "fy": 1e-160}))
     torch.save({"a": _Obj()}, b / "obj.pth")
     scene = Path(DEFAULT_SCENE_FILE).read_text()
     (b / "scene_inf.toml").write_text(_replace_key(scene, "width_m", "inf"))
@@ -176,6 +189,10 @@ CASES = [
     ),
     ("match-out-suffix", ["match", *SIFT, "-o", "{w}/m.txt"], 2, "m.txt"),
     ("match-one-px", ["match", *SIFT, "{b}/one.png", "{b}/d.png"], 2, "one.png: 1x1 px"),
+    ("match-thin", ["match", *SIFT, "{b}/d.png", "{b}/thin.png"], 2, "3x240 px is too small"),
+    ("match-huge", ["match", *SIFT, "{b}/d.png", "{b}/huge.png"], 2, "huge.png: cannot read"),
+    ("rotate-huge", ["rotate", *SIFT, "{b}/huge.png", "{b}/d.png"], 2, "too large to decode"),
+    _depth_case("match-K-focal", "depth_ok.npy", "K_focal.json", "fx and fy must be in"),
     (
         "match-out-new-folders",  # the folders made for the .npz go again with it
         ["match", *SIFT, "-o", "{w}/new/sub/m.npz", "--json", "{b}/isdir.json"],

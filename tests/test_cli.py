@@ -116,7 +116,7 @@ def test_match_without_depth_at_the_pairs_writes_no_twist(files, capsys):
     argv += ["--json", str(j), "--depth", str(files / "corner.png")]
     code, out, err = run([*argv, "--intrinsics", str(files / "K.json")], capsys)
     assert code == 0, err
-    assert "IBVS: not_enough_features (0 of" in out and "corner.png; no twist" in out
+    assert "IBVS: unknown_depth (0 of" in out and "corner.png; no twist" in out
     z = np.load(o)
     assert np.isnan(z["twist"]).all()  # no twist was computed: not a zero "stop" command
     doc = json.loads(j.read_text())

@@ -247,3 +247,64 @@ def test_new_options_round_trip_through_servo_config():
     assert again == s
     with pytest.raises(ConfigError, match="needs a dense backbone"):
         ServoConfig(method="sift", refine="local")
+
+
+def test_depth_that_is_not_metres_is_refused_or_warned(pair, cam):
+    """A robot loop's depth goes through check_depth: a RealSense uint16 image (millimetres)
+    is refused, not servoed on as metres; float millimetres warn; no depth at the pairs is
+    its own status, not "not_enough_features"."""
+    from vitvs_cli.errors import VitvsWarning
+
+    d, c, _ = pair
+    vs = ViTVS(d, cam, CFG)
+    shape = c.shape[:2]
+    with pytest.raises(ShapeError, match="integer array .uint16. is not metres"):
+        vs.step(c, np.full(shape, 600, np.uint16))
+    with pytest.raises(ShapeError, match="negative depth"):
+        vs.step(c, np.full(shape, -0.6))
+    with pytest.raises(ShapeError, match="dtype complex"):
+        vs.step(c, np.full(shape, 0.6 + 0.1j))
+    with pytest.warns(VitvsWarning, match="millimetres given as metres"):
+        out = vs.step(c, np.full(shape, 600.0))
+    assert out.ok  # a warning: a far scene is not impossible
+    for unknown in (np.zeros(shape), np.full(shape, np.nan)):
+        out = vs.step(c, unknown)
+        assert not out.ok and out.status == "unknown_depth" and len(out.correspondences) == 24
+    masked = np.ma.masked_array(np.full(shape, 0.6), mask=np.ones(shape, bool))
+    assert vs.step(c, masked).status == "unknown_depth"  # masked pixels are unknown
+    with pytest.raises(ShapeError, match="not numbers"):
+        ViTVS(d, cam, ViTVSConfig(backbone="orb")).step(c, lambda px: ["a"] * len(px))
+
+
+def test_wrong_argument_types_are_named(pair, cam):
+    from vitvs_cli.camera import Intrinsics
+
+    d, _, _ = pair
+    with pytest.raises(ConfigError, match="intrinsics must be a vitvs_cli.camera.Intrinsics"):
+        ViTVS(d, cam.K, CFG)
+    with pytest.raises(ConfigError, match="config must be a ViTVSConfig"):
+        ViTVS(d, cam, "dense-sift")
+    with pytest.raises(ConfigError, match="backbone must be a built Backbone"):
+        ViTVS(d, cam, CFG, backbone="dense-sift")
+    with pytest.raises(ShapeError, match="bool or numeric"):
+        ViTVS(d, cam, CFG, desired_mask=np.full(d.shape[:2], "1"))
+    small = np.zeros(d.shape[:2], bool)
+    small[100:105, 100:105] = True  # 5 x 5 px: inside one patch, covering none of the grid
+    with pytest.raises(ShapeError, match="covers no patch"):
+        ViTVS(d, cam, CFG, desired_mask=small)
+    vs = ViTVS(d, cam, CFG)
+    for seed in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="seed must be"):
+            vs.reset(seed)
+    good = dict(fx=250.0, fy=250.0, cx=160.0, cy=120.0, width=320, height=240)
+    for bad, needle in (
+        ({"fx": "250"}, "fx must be a number"),
+        ({"fy": None}, "fy must be a number"),
+        ({"width": "320"}, "width must be a whole number"),
+        ({"height": 240.0}, "height must be a whole number"),
+        ({"fx": 1e-160}, "must be in"),
+        ({"fy": 1e308}, "must be in"),
+    ):
+        with pytest.raises(ConfigError, match=needle):
+            Intrinsics(**{**good, **bad})
+    assert Intrinsics(**{**good, "fx": np.float32(250), "width": np.int64(320)}).width == 320

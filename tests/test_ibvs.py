@@ -86,8 +86,10 @@ def test_unknown_depth_points_are_dropped_and_too_few_is_typed():
     c[:2] = d[:2]  # the two unknown-depth points stay where depth is unknown
     r = ibvs_step(d, c, depth, K, IbvsConfig())
     assert r.used.tolist() == [False, False, True, True]
-    assert not r.ok and r.status == "not_enough_features"
+    assert not r.ok and r.status == "unknown_depth"  # 4 pairs, 2 with depth: depth's fault
     np.testing.assert_array_equal(r.twist, 0)
+    r3 = ibvs_step(d[2:], c[2:], np.ones((21, 21)), K, IbvsConfig())
+    assert not r3.ok and r3.status == "not_enough_features"  # 2 pairs: too few to begin with
     r2 = ibvs_step(d[2:].tolist() * 2, (c[2:]).tolist() * 2, depth, K, IbvsConfig())
     assert r2.ok and r2.n_used == 4 and r2.error.shape == (8,)
 

@@ -416,6 +416,24 @@ def test_7_truncated_jpeg_is_refused(tmp_path, pair):
     (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 2])
     with pytest.raises(InputFileError, match="truncated JPEG"):
         read_image(tmp_path / "cut.jpg")
+    # data after the end-of-image marker (phones append a video to "motion photos") is fine
+    (tmp_path / "motion.jpg").write_bytes(data + b"\x00\x00\x00\x18ftypmp42" + bytes(300))
+    np.testing.assert_array_equal(
+        read_image(tmp_path / "motion.jpg"), read_image(tmp_path / "whole.jpg")
+    )
+    # an EXIF-like APP1 segment holding a whole thumbnail JPEG (its own end marker) does not
+    # make a cut main image look complete
+    thumb = cv2.imencode(".jpg", pair[0][:32, :32])[1].tobytes()
+    app1 = b"\xff\xe1" + (len(thumb) + 8).to_bytes(2, "big") + b"Exif\x00\x00" + thumb
+    with_thumb = data[:2] + app1 + data[2:]
+    (tmp_path / "thumb.jpg").write_bytes(with_thumb)
+    assert read_image(tmp_path / "thumb.jpg").shape == pair[0].shape
+    (tmp_path / "thumbcut.jpg").write_bytes(with_thumb[: len(with_thumb) // 2])
+    with pytest.raises(InputFileError, match="truncated JPEG"):
+        read_image(tmp_path / "thumbcut.jpg")
+    (tmp_path / "headers.jpg").write_bytes(with_thumb[: len(app1) // 2])
+    with pytest.raises(InputFileError, match="truncated JPEG"):
+        read_image(tmp_path / "headers.jpg")
 
 
 # 8. a failed run leaves no config.json -------------------------------------------------------

@@ -17,6 +17,10 @@ from .io import read_json
 
 _KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
+#: Focal lengths (pixels) taken: beyond them the normalized coordinates over- or underflow
+#: the interaction matrix (1e-160 px: its SVD fails; 1e308 px: every error rounds to 0).
+FOCAL_RANGE_PX = (1e-3, 1e8)
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -31,10 +35,23 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         vals = (self.fx, self.fy, self.cx, self.cy)
+        for k, v in zip(("fx", "fy", "cx", "cy"), vals, strict=True):
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                raise ConfigError(f"intrinsics: {k} must be a number, got {v!r}")
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ConfigError(f"intrinsics: {k} must be a whole number of pixels, got {v!r}")
         if not all(np.isfinite(v) for v in vals):
             raise ConfigError(f"intrinsics: fx, fy, cx, cy must be finite, got {vals}")
         if not (self.fx > 0 and self.fy > 0):
             raise ConfigError(f"intrinsics: fx and fy must be > 0, got fx={self.fx}, fy={self.fy}")
+        lo, hi = FOCAL_RANGE_PX
+        if not (lo <= self.fx <= hi and lo <= self.fy <= hi):
+            raise ConfigError(
+                f"intrinsics: fx and fy must be in {lo:g}..{hi:g} px (a focal length in pixels), "
+                f"got fx={self.fx:g}, fy={self.fy:g}"
+            )
         if not (self.width > 0 and self.height > 0):
             raise ConfigError(
                 f"intrinsics: width and height must be > 0, got {self.width}x{self.height}"

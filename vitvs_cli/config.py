@@ -145,6 +145,15 @@ def check_integer(owner: str, name: str, value, lo: int, hi: int | None = None) 
         raise ConfigError(f"{owner}: {name} must be an integer {rng}, got {value!r}")
 
 
+def check_seed(seed, name: str = "seed") -> int:
+    """A seed of numpy's generator: an integer in 0..2**32 - 1 (returned), else ConfigError."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ConfigError(f"{name} must be an integer, got {seed!r}")
+    if not 0 <= seed < 2**32:
+        raise ConfigError(f"{name} must be in 0..{2**32 - 1}, got {seed}")
+    return int(seed)
+
+
 def _number(x) -> bool:
     return (
         isinstance(x, Real | np.integer | np.floating)
@@ -238,10 +247,7 @@ class ViTVSConfig(StrictConfig):
                 f"rotation angles: at most {MAX_ROTATION_ANGLES} (every degree), "
                 f"got {self.rotation_angles}"
             )
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
-            raise ConfigError(f"seed must be an integer, got {self.seed!r}")
-        if not 0 <= self.seed < 2**32:
-            raise ConfigError(f"seed must be in 0..{2**32 - 1}, got {self.seed}")
+        check_seed(self.seed)
         self.match  # noqa: B018 - validates
         self.ibvs  # noqa: B018 - validates
         _check_authors_options(self.ema_start, self.features)

@@ -129,7 +129,13 @@ def sample_depth(depth, px: np.ndarray) -> np.ndarray:
     `depth` may also be a function px (N, 2) -> Z (N,) (analytic depth of a simulator)."""
     px = np.asarray(px, np.float64).reshape(-1, 2)
     if callable(depth):
-        Z = np.asarray(depth(px), np.float64).reshape(-1)
+        got = depth(px)
+        try:
+            Z = np.asarray(got, np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ShapeError(
+                f"depth function returned {type(got).__name__} values that are not numbers"
+            ) from None
         if Z.shape != (len(px),):
             raise ShapeError(f"depth function returned {Z.shape} values for {len(px)} pixels")
         return Z
@@ -199,7 +205,9 @@ def ibvs_step(
     used = np.isfinite(Z) & (Z > 0)
     if used.sum() < MIN_POINTS:
         zero = np.zeros(6)
-        return IbvsResult(False, zero, zero.copy(), np.zeros(0), used, "not_enough_features")
+        # enough pairs, but too few with a known depth (0 / NaN there): say so
+        why = "unknown_depth" if len(Z) >= MIN_POINTS else "not_enough_features"
+        return IbvsResult(False, zero, zero.copy(), np.zeros(0), used, why)
     raw, e = control_law(
         intrinsics.normalize(current_px[used]),
         intrinsics.normalize(desired_px[used]),

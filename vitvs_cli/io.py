@@ -46,9 +46,66 @@ def check_rgb(image: np.ndarray, name: str = "image", grey_ok: bool = False) -> 
         raise ShapeError(
             f"{name}: expected an {expected} array, got shape {image.shape} dtype {image.dtype}"
         )
-    if image.shape[0] < 2 or image.shape[1] < 2:
-        raise ShapeError(f"{name}: {image.shape[1]}x{image.shape[0]} px is too small")
+    if image.shape[0] < MIN_IMAGE_SIDE or image.shape[1] < MIN_IMAGE_SIDE:
+        h, w = image.shape[:2]
+        raise ShapeError(f"{name}: {w}x{h} px is too small ({_TOO_SMALL})")
     return image
+
+
+#: The smallest image side (px) taken: one ViT patch. Smaller images hold less than one patch
+#: of content, and whatever they matched would be made up by the resize to the input size.
+MIN_IMAGE_SIDE = 14
+_TOO_SMALL = f"{MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} at least, one ViT patch"
+
+
+#: A median depth above this (metres) is implausible for a wrist or tabletop camera.
+MAX_PLAUSIBLE_DEPTH_M = 20.0
+
+
+def depth_problem(d: np.ndarray) -> str | None:
+    """What is wrong with the values of a depth array in metres, or None: one rule for depth
+    files (read_depth) and arrays given to a controller (check_depth)."""
+    if not (np.issubdtype(d.dtype, np.integer) or np.issubdtype(d.dtype, np.floating)):
+        return f"expected integer or float depth, got dtype {d.dtype}"
+    if d.size and np.any(d < 0):  # -inf too (NaN compares false: unknown)
+        return f"negative depth (min {float(np.nanmin(d)):g} m); depth is metric Z >= 0"
+    finite = d[np.isfinite(d)]
+    if finite.size and float(finite.max()) > float(np.finfo(np.float32).max):
+        return f"depth of {float(finite.max()):g} m is beyond float32 (metres expected)"
+    return None
+
+
+def check_depth(depth, shape: tuple[int, int], name: str = "depth") -> np.ndarray:
+    """An (H, W) depth array in metres given to a controller, checked: its shape, float (an
+    integer array is refused: a 16-bit depth image, as a RealSense gives it, is millimetres),
+    no negative or complex values; a masked array's masked pixels become unknown (NaN). A
+    median above MAX_PLAUSIBLE_DEPTH_M warns (millimetres given as metres?)."""
+    if isinstance(depth, np.ma.MaskedArray):
+        if np.issubdtype(depth.dtype, np.floating):
+            depth = depth.filled(np.nan)
+        else:
+            depth = depth.data
+    d = np.asarray(depth)
+    if d.shape != tuple(shape):
+        raise ShapeError(f"{name} {d.shape} does not match the image {tuple(shape)}")
+    if np.issubdtype(d.dtype, np.integer):
+        raise ShapeError(
+            f"{name}: an integer array ({d.dtype}) is not metres: a 16-bit depth image (as a "
+            "RealSense gives it) is millimetres; pass depth / 1000.0 as float metres"
+        )
+    problem = depth_problem(d)
+    if problem is not None:
+        raise ShapeError(f"{name}: {problem}")
+    sample = d[::4, ::4]
+    valid = sample[np.isfinite(sample) & (sample > 0)]
+    if valid.size and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
+        warnings.warn(
+            f"{name}: median depth above {MAX_PLAUSIBLE_DEPTH_M:g} m is implausible for the "
+            "camera; millimetres given as metres? (depth is metric Z in metres)",
+            VitvsWarning,
+            stacklevel=3,
+        )
+    return d
 
 
 @contextlib.contextmanager
@@ -72,19 +129,40 @@ def quiet_stderr() -> Iterator[None]:
 
 def _truncated(path: Path) -> str | None:
     """Why an image file is visibly cut short, or None. OpenCV decodes a truncated JPEG with
-    a grey bottom and only a libjpeg warning; a JPEG must end with its end-of-image marker."""
+    a grey bottom and only a libjpeg warning: a JPEG is complete when its end-of-image marker
+    follows the first scan of the main image (found by walking the segments, so an EXIF
+    thumbnail's own marker does not count; data after the marker, as phones append a video to
+    "motion photos", is allowed). A structure this walk cannot follow is left to OpenCV."""
     try:
         with open(path, "rb") as f:
-            head = f.read(3)
-            if head != b"\xff\xd8\xff":
+            if f.read(3) != b"\xff\xd8\xff":
                 return None
-            f.seek(max(0, path.stat().st_size - 64))
-            tail = f.read().rstrip(b"\x00\r\n ")
+            data = f.read()
     except OSError:
         return None
-    if not tail.endswith(b"\xff\xd9"):
-        return "truncated JPEG (no end-of-image marker)"
-    return None
+    data = b"\xff" + data  # from the first marker after SOI
+    i, n = 0, len(data)
+    while i + 1 < n:
+        if data[i] != 0xFF:
+            return None  # not a marker where one belongs: OpenCV decides
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0xD9:  # end of image before any scan
+            return None
+        if 0xD0 <= marker <= 0xD8 or marker == 0x01:  # markers without a length
+            i += 2
+            continue
+        if i + 4 > n:
+            break
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker == 0xDA:  # start of scan: entropy-coded data, FF is stuffed, so the
+            if data.find(b"\xff\xd9", i + 2 + length) != -1:  # next FFD9 is the EOI marker
+                return None
+            return "truncated JPEG (no end-of-image marker)"
+        i += 2 + length
+    return "truncated JPEG (its headers end before the image data)"
 
 
 def _imread(path: Path, what: str) -> np.ndarray:
@@ -92,8 +170,12 @@ def _imread(path: Path, what: str) -> np.ndarray:
     problem = _truncated(path)
     if problem is not None:
         raise InputFileError(path, problem)
-    with quiet_stderr():
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        with quiet_stderr():
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:  # OpenCV refuses rather than fails for some files
+        why = "too large to decode" if "MAX_IMAGE_PIXELS" in str(e) else "OpenCV refused it"
+        raise InputFileError(path, f"cannot read as {what} ({why})") from None
     if img is None:
         raise InputFileError(path, f"cannot read as {what} (unsupported or corrupt file)")
     return img
@@ -114,8 +196,8 @@ def read_image(path: str | Path) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
     else:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    if img.shape[0] < 2 or img.shape[1] < 2:
-        raise InputFileError(path, f"{img.shape[1]}x{img.shape[0]} px is too small (2x2 at least)")
+    if img.shape[0] < MIN_IMAGE_SIDE or img.shape[1] < MIN_IMAGE_SIDE:
+        raise InputFileError(path, f"{img.shape[1]}x{img.shape[0]} px is too small ({_TOO_SMALL})")
     return np.ascontiguousarray(img)
 
 
@@ -216,15 +298,9 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
             raise InputFileError(
                 path, f"expected a 2-D integer or float depth array, got {d.shape} {d.dtype}"
             )
-        if np.any(d < 0):  # -inf too (NaN compares false: unknown)
-            raise InputFileError(
-                path, f"negative depth (min {float(d.min()):g} m); depth is metric Z >= 0"
-            )
-        finite = d[np.isfinite(d)]
-        if finite.size and float(finite.max()) > float(np.finfo(np.float32).max):
-            raise InputFileError(
-                path, f"depth of {float(finite.max()):g} m is beyond float32 (metres expected)"
-            )
+        problem = depth_problem(d)
+        if problem is not None:
+            raise InputFileError(path, problem)
         d = d.astype(np.float32)
         _check_depth_unit(path, d, integer)
     else:
@@ -242,18 +318,9 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
             f"depth is {d.shape[1]}x{d.shape[0]}, the image is "
             f"{expected_size[1]}x{expected_size[0]}",
         )
-    finite = d[np.isfinite(d)]
-    if finite.size and float(finite.min()) < 0:
-        raise InputFileError(
-            path, f"negative depth (min {float(finite.min()):g} m); depth is metric Z >= 0"
-        )
     if not np.any(np.isfinite(d) & (d > 0)):
         raise InputFileError(path, "no valid depth: every pixel is 0, NaN or infinite")
     return d
-
-
-#: A median depth above this (metres) is implausible for a wrist or tabletop camera.
-MAX_PLAUSIBLE_DEPTH_M = 20.0
 
 
 def _check_depth_unit(path: Path, d: np.ndarray, integer: bool) -> None:

@@ -78,7 +78,8 @@ class StepResult:
 
     twist: (6,) camera twist (vx, vy, vz, wx, wy, wz) in m/s and rad/s, camera frame.
     ok: False when there were not enough usable features (twist is then zero).
-    status: "ok" or why not (e.g. "not_enough_features").
+    status: "ok" or why not: "not_enough_features" (too few pairs), "unknown_depth" (pairs
+        enough, but too few with a known depth).
     correspondences: the matched pairs (empty for methods without matching).
     ibvs: the control law's result (error, used points, raw twist).
     timings: seconds per stage: TIMING_KEYS, and possibly a breakdown of "features" (and

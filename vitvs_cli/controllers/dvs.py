@@ -40,6 +40,7 @@ from ..config import INTERACTIONS, DvsConfig
 from ..errors import ConfigError, ShapeError
 from ..features.base import check_rgb
 from ..ibvs import EmaFilter, IbvsResult, clamp_twist, interaction_matrix
+from ..io import check_depth
 from ..matching import Correspondences
 from .base import Inputs, Observation, StepResult, unpack
 
@@ -155,8 +156,13 @@ class PhotometricVS:
         self.config = config
         if not isinstance(self.config, DvsConfig):
             raise ConfigError(f"dvs: config must be a DvsConfig, got {type(self.config).__name__}")
+        if not isinstance(intrinsics, Intrinsics):
+            raise ConfigError(
+                "dvs: intrinsics must be a vitvs_cli.camera.Intrinsics, "
+                f"got {type(intrinsics).__name__}"
+            )
         self.intrinsics = intrinsics
-        self.desired_rgb = self._check_frame(desired_rgb, desired_depth, "desired")
+        self.desired_rgb, desired_depth = self._check_frame(desired_rgb, desired_depth, "desired")
         cfg = self.config
         self.size = scaled_size(intrinsics, cfg.scale)  # (w, h)
         self.small = intrinsics.scaled(*self.size)
@@ -198,9 +204,9 @@ class PhotometricVS:
                 f"{name} image is {rgb.shape[1]}x{rgb.shape[0]}, intrinsics say "
                 f"{self.intrinsics.width}x{self.intrinsics.height}"
             )
-        if np.shape(depth) != rgb.shape[:2]:
-            raise ShapeError(f"{name} depth {np.shape(depth)} does not match the image")
-        return rgb
+        if depth is None:
+            raise ShapeError(f"{name} view: needs its depth image")
+        return rgb, check_depth(depth, rgb.shape[:2], f"{name} depth")
 
     def describe_config(self) -> dict:
         """The resolved configuration (JSON-able)."""
@@ -236,7 +242,7 @@ class PhotometricVS:
         rgb, depth, mask = unpack(observation, depth, mask)
         t0 = time.perf_counter()
         cfg = self.config
-        rgb = self._check_frame(rgb, depth, "current")
+        rgb, depth = self._check_frame(rgb, depth, "current")
         used = self._base.copy()
         if mask is not None:
             m = np.asarray(mask)

@@ -23,12 +23,13 @@ import time
 import numpy as np
 
 from ..camera import Intrinsics
-from ..config import ViTVSConfig
+from ..config import ViTVSConfig, check_seed
 from ..errors import ConfigError, ShapeError
 from ..features import DenseExtractor, build_backbone
 from ..features.base import Backbone, check_rgb
 from ..features.sparse import SparseMatcher
 from ..ibvs import EmaFilter, ibvs_step
+from ..io import check_depth
 from ..matching import Correspondences, match_descriptors
 from ..refine import Refiner, RefineResult
 from ..rotation import (
@@ -47,6 +48,8 @@ def _check_mask(mask: np.ndarray | None, shape: tuple[int, int], name: str):
     mask = np.asarray(mask)
     if mask.shape != shape:
         raise ShapeError(f"{name}: shape {mask.shape} does not match the image {shape}")
+    if not (mask.dtype == bool or np.issubdtype(mask.dtype, np.number)):
+        raise ShapeError(f"{name}: expected a bool or numeric (H, W) array, got dtype {mask.dtype}")
     return mask > 0
 
 
@@ -68,6 +71,21 @@ class ViTVS:
         desired_mask: np.ndarray | None = None,
         backbone: Backbone | None = None,
     ):
+        if not isinstance(config, ViTVSConfig):
+            raise ConfigError(
+                f"ViTVS: config must be a ViTVSConfig (e.g. ViTVSConfig(backbone=...)), "
+                f"got {type(config).__name__}"
+            )
+        if not isinstance(intrinsics, Intrinsics):
+            raise ConfigError(
+                "ViTVS: intrinsics must be a vitvs_cli.camera.Intrinsics(fx, fy, cx, cy, width, "
+                f"height), got {type(intrinsics).__name__}"
+            )
+        if backbone is not None and not isinstance(backbone, Backbone):
+            raise ConfigError(
+                "ViTVS: backbone must be a built Backbone (features.build_backbone) to share; "
+                f"name it in the config instead, got {type(backbone).__name__}"
+            )
         self.config = config
         self.intrinsics = intrinsics
         self.desired_rgb = check_rgb(desired_rgb, "desired image", config.is_sparse)
@@ -124,6 +142,11 @@ class ViTVS:
             self._candidates = DenseCandidates(
                 self.extractor, self._desired, config.cutoff, self.desired_mask
             )
+            if self._candidates.population == 0:
+                raise ShapeError(
+                    "desired mask covers no patch of the feature grid "
+                    f"{self._desired.grid[1]}x{self._desired.grid[0]}: nothing to match on"
+                )
 
     def describe_config(self) -> dict:
         """The resolved configuration including the backbone's own description."""
@@ -134,7 +157,7 @@ class ViTVS:
         """Clear the velocity filter and restart the random pair selection (from `seed`, or
         the config's seed)."""
         self._ema.reset()
-        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        self._rng = np.random.default_rng(self.config.seed if seed is None else check_seed(seed))
 
     def _current_mask(self, rgb: np.ndarray, mask):
         return _check_mask(mask, rgb.shape[:2], "current mask")
@@ -212,9 +235,7 @@ class ViTVS:
         if depth is None:
             raise ShapeError("step: needs the depth of the current image (an array or function)")
         if not callable(depth):
-            depth = np.asarray(depth)
-            if depth.shape != rgb.shape[:2]:
-                raise ShapeError(f"depth {depth.shape} does not match the image {rgb.shape[:2]}")
+            depth = check_depth(depth, rgb.shape[:2])
         ref, t_features, t_refine = self._match(rgb, mask)
         corr = ref.correspondences
         t1 = time.perf_counter()
