@@ -20,6 +20,7 @@ from vitvs_cli.report import (
     frame_rate_tables,
     grasp_precision_table,
     group_runs,
+    outcomes_table,
     precision_table,
     read_run_dir,
     read_timings,
@@ -208,6 +209,31 @@ def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp
     assert float(f["cost"]) == pytest.approx(8.5 / 6.5, rel=1e-5)
     assert c["cost"] == ""  # no refinement: nothing to compare with
     assert "| 3/4 | 2 | 2.00 / 2.00 ± 0.82 |" in t["md"] and "| 1.31x |" in t["md"]
+
+
+def test_outcomes_count_stops_and_convergence_by_wrapped_share(tmp_path):
+    perturbed, clean = ServoConfig(method="orb", perturb="authors"), ServoConfig(method="orb")
+    recs = make_records(perturbed)  # converged: runs 0, 1, 3 (settled); run 2 diverged
+    for r, share in zip(recs, (0.01, 0.07, 0.25, 0.20), strict=True):
+        r["perturb_wrapped_fraction"] = share
+    recs[1]["stop_reason"] = "max_iterations"  # converged at the cap
+    make_run_dir(tmp_path / "p", perturbed, recs, traj=False)
+    make_run_dir(tmp_path / "c", clean, make_records(clean), traj=False)
+    groups, _ = groups_of(tmp_path)
+    t = outcomes_table(groups)
+    rows = {r["label"]: r for r in csv_rows(t["csv"])}
+    p, c = rows[perturbed.label], rows[clean.label]
+    assert (p["settled_runs"], p["settled_converged"]) == ("2", "2")
+    assert (p["max_iterations_runs"], p["diverged_runs"]) == ("1", "1")
+    assert p["diverged_converged"] == "0"
+    assert float(p["wrapped_mean"]) == pytest.approx(0.1325)
+    # bins < 5%, 5-10%, 10-15%, 15-20%, >= 20%: 0.20 falls in the last (lower edges count)
+    bins = [(p[f"wrapped_bin{i}_converged"], p[f"wrapped_bin{i}_runs"]) for i in range(5)]
+    assert bins == [("1", "1"), ("1", "1"), ("0", "0"), ("0", "0"), ("1", "2")]
+    line = next(ln for ln in t["md"].splitlines() if ln.startswith(f"| {perturbed.label}"))
+    cells = "| 2 (2 conv.) | 1 (1 conv.) | 0 | 1 (0 conv.) | 13.2% | 1/1 | 1/1 | 0/0 | 0/0 | 1/2 |"
+    assert cells in line
+    assert c["wrapped_runs"] == "0" and c["wrapped_bin0_runs"] == ""  # unperturbed: no share
 
 
 def test_precision_cost_needs_the_same_configuration_without_refinement(tmp_path):
@@ -554,6 +580,8 @@ def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
         "table1.tex",
         "precision.md",
         "precision.csv",
+        "outcomes.md",
+        "outcomes.csv",
         "table2.md",
         "table2.csv",
         "grasp_precision.md",

@@ -105,6 +105,11 @@ def rotation_record(result, **extra) -> dict:
     return {**extra, **result.to_dict()}
 
 
+#: Why a servo-sim run stopped (ServoRunRecord.stop_reason): the velocity-trend or settle
+#: rule, the iteration cap, too few pairs for too long, the divergence abort.
+STOP_REASONS = ("settled", "max_iterations", "lost", "diverged")
+
+
 @dataclass
 class ServoRunRecord(Record):
     """One servo-sim run (see vitvs_cli/sim/metrics.py for the metrics).

@@ -43,8 +43,6 @@ import numpy as np
 
 from .errors import ConfigError, InputFileError, RunDirBusyError
 
-STOP_REASONS = ("settled", "max_iterations", "lost", "diverged")
-
 
 # Stop rules ---------------------------------------------------------------------------------
 @dataclass

@@ -62,6 +62,7 @@ from .plots import (
 from .tables import (
     frame_rate_tables,
     grasp_precision_table,
+    outcomes_table,
     precision_table,
     table1,
     table1_vs_paper,
@@ -172,6 +173,8 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
         ]
         title = "Precision: medians, the target and time per stage"
         body += tables("precision", title, precision_table(groups))
+        title = "Outcomes: how the runs stopped, and the perturbation's wrapped share"
+        body += tables("outcomes", title, outcomes_table(groups))
         s = t1["summaries"]
         if with_paper:
             title = "Table I: ours beside the paper's"

@@ -1,4 +1,5 @@
-"""Tables of `vitvs report`: Table I (and ours beside the paper's), precision, frame rate.
+"""Tables of `vitvs report`: Table I (and ours beside the paper's), precision, outcomes,
+frame rate.
 
 Pure functions from grouped records to {"md", "csv", ...} strings; reading is in .inputs,
 the quoted numbers in .paper. Statistics: `vitvs_cli.summary.summarize` (convergence over all runs
@@ -15,6 +16,7 @@ import statistics
 
 import numpy as np
 
+from ..records import STOP_REASONS
 from ..summary import (
     CONTROLLER_STAGES,
     LONG_PATH,
@@ -209,6 +211,82 @@ def precision_table(groups: list[ServoGroup]) -> dict:
         "configuration with --refine none, where that row is among the inputs (timings from "
         "the machines the runs ran on)."
     )
+    return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
+
+
+#: Lower edges of the wrapped-share bins of `outcomes_table` (the share of a perturbed
+#: texture's texels that the 8-bit cast wrapped, or clipped: perturb_wrapped_fraction).
+WRAP_BINS = (0.0, 0.05, 0.10, 0.15, 0.20)
+
+
+def _wrap_bin_names() -> list[str]:
+    edges = [f"{100 * e:g}%" for e in WRAP_BINS]
+    names = [f"< {edges[1]}"] + [f"{a}-{b}" for a, b in zip(edges[1:-1], edges[2:], strict=True)]
+    return names + [f">= {edges[-1]}"]
+
+
+def outcomes_table(groups: list[ServoGroup]) -> dict:
+    """{"md", "csv"}: how each row's runs ended (by stop reason, with the converged ones of
+    each) and, where the runs carry the perturbation's wrapped share, convergence by that
+    share: what decides the perturbed rows (README, "Under --protocol authors")."""
+    names = _wrap_bin_names()
+    md = [
+        "| row | runs | converged | "
+        + " | ".join(STOP_REASONS)
+        + " | wrapped (mean) | "
+        + " | ".join(names)
+        + " |",
+        "|---" * (4 + len(STOP_REASONS) + len(names)) + "|",
+    ]
+    header = ["label", "runs", "converged"]
+    header += [f"{r}_{k}" for r in STOP_REASONS for k in ("runs", "converged")]
+    header += ["wrapped_mean", "wrapped_runs"]
+    header += [f"wrapped_bin{i}_{k}" for i in range(len(names)) for k in ("runs", "converged")]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    unknown = 0
+    for g in groups:
+        rs = g.records
+        conv = sum(bool(r["converged"]) for r in rs)
+        other = sorted({r["stop_reason"] for r in rs} - set(STOP_REASONS))
+        unknown += sum(r["stop_reason"] in other for r in rs)
+        cells, row = [], [g.label, len(rs), conv]
+        for reason in STOP_REASONS:
+            sub = [r for r in rs if r["stop_reason"] == reason]
+            c = sum(bool(r["converged"]) for r in sub)
+            cells.append(f"{len(sub)} ({c} conv.)" if sub else "0")
+            row += [len(sub), c]
+        wrapped = [r for r in rs if isinstance(r.get("perturb_wrapped_fraction"), int | float)]
+        if wrapped:
+            shares = [float(r["perturb_wrapped_fraction"]) for r in wrapped]
+            mean = float(np.mean(shares))
+            part = "" if len(wrapped) == len(rs) else f" of {len(wrapped)}"
+            cells.append(f"{100 * mean:.1f}%{part}")
+            row += [csv_num(mean), len(wrapped)]
+            edges = [*WRAP_BINS[1:], float("inf")]
+            lo = WRAP_BINS[0]
+            for hi in edges:
+                sub = [r for r, f in zip(wrapped, shares, strict=True) if lo <= f < hi]
+                c = sum(bool(r["converged"]) for r in sub)
+                cells.append(f"{c}/{len(sub)}")
+                row += [len(sub), c]
+                lo = hi
+        else:
+            cells += ["-"] * (1 + len(names))
+            row += ["", 0] + [""] * (2 * len(names))
+        md.append(f"| {g.label} | {len(rs)} | {conv}/{len(rs)} | " + " | ".join(cells) + " |")
+        w.writerow(row)
+    note = (
+        "\n\nStop reasons: diverged (the protocol's divergence abort), settled (the velocity-"
+        "trend stop of `--protocol authors`, the settle rule of `strict`), max_iterations (the "
+        "cap), lost (too few pairs for too long); (n conv.): those of them that converged "
+        "(errors reduced by more than 90%). Wrapped: the share of the perturbed texture's "
+        "texels that the 8-bit cast wrapped (`--perturb authors`) or clipped (`clipped`), per "
+        "run; the bins give converged/runs; '-': unperturbed, or records without the share."
+    )
+    if unknown:
+        note += f" {unknown} run(s) with another stop reason are in no column."
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
 
 

@@ -57,7 +57,6 @@ CLASSICAL = ("sift", "orb", "akaze")
 #: Method families of the authors' rules: vitvs (vitvs_v2.py) and classical (ibvs_standard.py).
 FAMILIES = {"vitvs": "vitvs", "sift": "classical", "orb": "classical", "akaze": "classical"}
 FAMILIES.update({"dvs": "classical", "pbvs": "classical"})
-STOP_REASONS = ("settled", "max_iterations", "lost", "diverged")
 
 
 @dataclass(frozen=True)

@@ -42,9 +42,9 @@ from ..controllers import Observation
 from ..errors import ConfigError
 from ..geometry import apply_camera_twist, closest_roll_deg, pose_error, roll, wrap_deg
 from ..ibvs import EmaFilter, clamp_twist
-from ..records import ServoRunRecord, rotation_record
+from ..records import STOP_REASONS, ServoRunRecord, rotation_record
 from ..refine import RefineTally
-from ..runs import STOP_REASONS, BatchResult, ItemResult, item_seed, run_batch
+from ..runs import BatchResult, ItemResult, item_seed, run_batch
 from .metrics import run_metrics
 from .poses import benchmark_poses
 from .poster import PosterRenderer
