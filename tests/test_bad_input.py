@@ -111,6 +111,19 @@ def broken(tmp_path_factory, pair):
     (b / "grasp_inf.toml").write_text(_replace_key(grasp, "fx", "inf"))
     (b / "grasp_gain.toml").write_text(_replace_key(grasp, "gain", "-1"))
     (b / "grasp_pairs.toml").write_text(_replace_key(grasp, "num_pairs", "0"))
+    (b / "grasp_rev.toml").write_text(_replace_key(grasp, "x_m", "[0.54, 0.46]"))
+    (b / "grasp_dup.toml").write_text(
+        _replace_key(grasp, "instances", '["mug", "mug_black", "mug"]')
+    )
+    no_table = grasp.replace("[refine]\n", "").replace('local_method = "lk"\n', "")
+    no_table = no_table.replace("fine_ransac_px = 0.0\n", "")
+    (b / "grasp_refine.toml").write_text("refine = 1\n" + no_table)
+    (b / "grasp_cam.toml").write_text(_replace_key(grasp, "width", "40000"))
+    (b / "grasp_rgba.toml").write_text(_replace_key(grasp, "rgba", "[0.6, 0.6, 0.6, 2.0]"))
+    (b / "grasp_many.toml").write_text(_replace_key(grasp, "trials", "5000"))
+    box = (GRASP_SCENE.parent / "box.toml").read_text()
+    (b / "box_offset.toml").write_text(_replace_key(box, "xy_m", "-0.02"))
+    (b / "scene_noimage.toml").write_text(scene.replace("[poster]\n", '[poster]\nimage = ""\n'))
     # run directories: one real run of pbvs, then corrupted copies
     base = b / "runs_ok"
     with pytest.raises(SystemExit) as e:
@@ -274,10 +287,11 @@ CASES = [
         "servo-scene-tiny",
         [*PBVS, "--scene", "{b}/scene_tiny.toml"],
         2,
-        "scene_tiny.toml: camera: width and height must be at least 16 px",
+        "scene_tiny.toml: camera: width and height must be in 16..4096 px",
     ),
     ("servo-poster-cut", [*PBVS, "--poster", "{b}/cut.jpg"], 2, "truncated JPEG"),
     ("servo-shard", [*PBVS, "--shard", "3/2"], 2, "shard"),
+    ("servo-scene-noimage", [*PBVS, "--scene", "{b}/scene_noimage.toml"], 2, "poster.image: empty"),
     ("servo-record", [*PBVS, "--record", "some"], 2, "record"),
     ("servo-workers", [*PBVS, "--workers", "0"], 2, "workers"),
     ("servo-garbage-line", [*PBVS, "-o", "{b}/garbage"], 2, "line 2 is not valid JSON"),
@@ -323,6 +337,27 @@ CASES = [
         "grasp_pairs.toml: features.num_pairs: must be a positive integer, got 0",
     ),
     ("grasp-shard", ["grasp-sim", *SIFT, "--shard", "x", "-o", "{w}/g"], 2, "shard"),
+    *[
+        (f"grasp-scene-{name}", ["grasp-sim", *SIFT, "--scene", f"{{b}}/{f}", "-o", "{w}/g"], 2, m)
+        for name, f, m in (
+            ("reversed", "grasp_rev.toml", "placement.x_m: [low, high] with low <= high"),
+            ("duplicate", "grasp_dup.toml", "categories.mug.instances: 'mug' is listed twice"),
+            ("refine", "grasp_refine.toml", "refine: expected a table [refine] of options"),
+            ("camera", "grasp_cam.toml", "camera.width: must be in 16..4096 px, got 40000"),
+            ("rgba", "grasp_rgba.toml", "table.rgba: values must be in 0..1"),
+            ("trials", "grasp_many.toml", "trials: at most 1000 per instance, got 5000"),
+            ("offset", "box_offset.toml", "base_offset.xy_m: a range, must be >= 0"),
+        )
+    ],
+    ("grasp-trials-many", ["grasp-sim", *SIFT, "--trials", "1001", "-o", "{w}/g"], 2, "--trials"),
+    ("grasp-no-names", ["grasp-sim", *SIFT, "--instances", ",", "-o", "{w}/g"], 2, "no names"),
+    (
+        "grasp-task-scene",  # --task grasp with a box scene: not silently box lifting
+        ["grasp-sim", *SIFT, "--task", "grasp", "--scene", str(GRASP_SCENE.parent / "box.toml")]
+        + ["-o", "{w}/g"],
+        2,
+        "box.toml is a box scene",
+    ),
     ("grasp-mask", ["grasp-sim", *SIFT, "--mask", "nope", "-o", "{w}/g"], 2, "mask"),
     ("grasp-renderer", ["grasp-sim", *SIFT, "--renderer", "nope", "-o", "{w}/g"], 2, "renderer"),
     (

@@ -145,9 +145,13 @@ def test_wrong_turns_counts_chosen_turns_off_the_nearest_quarter_turn():
 
     assert wrong_turns([rec(None, True)]) is None  # no rotation compensation: nothing to judge
     recs = [rec(3.0, True), rec(44.9, False), rec(45.1, False), rec(178.0, True), rec(None, True)]
-    assert wrong_turns(recs) == (2, 4, 1, 0)
+    assert wrong_turns(recs) == (2, 4, 1, 0, 0)
     older = {"converged": True, "rotation": {"angle_deg": 90.0}}  # written before error_deg
-    assert wrong_turns([*recs, older, older]) == (2, 4, 1, 2)
+    assert wrong_turns([*recs, older, older]) == (2, 4, 1, 2, 0)
+    # no decision (a featureless view): angle 0, no roll; not a wrong turn, counted apart
+    flat = {"converged": False, "rotation": {"angle_deg": 0.0, "decided": False, "error_deg": 90}}
+    assert wrong_turns([*recs, flat]) == (2, 4, 1, 0, 1)
+    assert wrong_turns([flat]) == (0, 0, 0, 0, 1)
 
 
 def test_cli_resume_shards_and_outputs(tmp_path, capsys):
@@ -169,6 +173,10 @@ def test_cli_resume_shards_and_outputs(tmp_path, capsys):
     a = {r["run"]: r["end_error_mm"] for r in read_runs(out)}
     b = {r["run"]: r["end_error_mm"] for r in read_runs(sh)}
     assert a == b
+    # one shard's --overwrite would delete the other's runs: refused, both logs kept
+    code, _, err = run([*args[:-1], "0/2", "--overwrite"], capsys)
+    assert code == 2 and "would delete the work of the other shards" in err
+    assert "runs-shard1of2.jsonl" in err and len(read_runs(sh)) == 4
     # a killed run leaves a truncated last line: it is skipped and the run done again
     f = out / "runs.jsonl"
     lines = f.read_text().splitlines(keepends=True)
@@ -255,7 +263,8 @@ def test_cli_other_config_in_same_dir_is_refused(tmp_path, capsys):
         (lambda f: ["--shard", "3/2"], ["--shard 3/2"]),
         (lambda f: ["--record", "some"], ["--record must be"]),
         (lambda f: ["--poses", "501"], ["--poses must be 1..500"]),
-        (lambda f: ["--pose-seed", "-1"], ["--pose-seed must be >= 0"]),
+        (lambda f: ["--pose-seed", "-1"], ["--pose-seed must be in 0..4294967295, got -1"]),
+        (lambda f: ["--pose-seed", str(2**32)], ["--pose-seed must be in 0..4294967295"]),
         (lambda f: ["--alpha", "0"], ["alpha must be in (0, 1]"]),
         (lambda f: ["--method", "vitvs", "--weights", "random"], ["timing benchmarks only"]),
         (lambda f: ["--scene", str(f / "badposter.toml")], ["nope.png"]),

@@ -754,10 +754,15 @@ def servo_sim(
             if turns.unjudged
             else ""
         )
-        typer.echo(
-            "rotation compensation: not the nearest quarter turn to the true roll in"
-            f" {turns.wrong} of {turns.judged} runs ({turns.converged} of those converged){older}"
-        )
+        parts = []
+        if turns.judged:
+            parts.append(
+                f"not the nearest quarter turn to the true roll in {turns.wrong} of "
+                f"{turns.judged} runs ({turns.converged} of those converged){older}"
+            )
+        if turns.undecided:
+            parts.append(f"no decision (no roll) in {turns.undecided} run(s), not judged")
+        typer.echo("rotation compensation: " + "; ".join(parts))
     typer.echo(f"wrote {out}")
 
 
@@ -768,13 +773,21 @@ def _resolution(text: str | None) -> tuple[int, int] | None:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise VitvsUsageError(f"--resolution must look like WIDTHxHEIGHT, got {text!r}") from None
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise VitvsUsageError(f"--resolution {text}: width and height must be in 16..4096")
+    from .sim.scene import CAMERA_SIDES
+
+    lo, hi = CAMERA_SIDES
+    if not (lo <= w <= hi and lo <= h <= hi):
+        raise VitvsUsageError(f"--resolution {text}: width and height must be in {lo}..{hi}")
     return w, h
 
 
-def _names(text: str | None) -> list[str] | None:
-    return None if text is None else [n.strip() for n in text.split(",") if n.strip()]
+def _names(text: str | None, option: str) -> list[str] | None:
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:  # "" or "," would otherwise mean "all"
+        raise VitvsUsageError(f"{option}: no names given ({text!r}); leave it out for all")
+    return names
 
 
 @app.command("grasp-sim")
@@ -847,6 +860,9 @@ def grasp_sim(
     if task not in TASKS:
         raise VitvsUsageError(f"--task must be grasp or box, got {task!r}")
     sc = load_grasp_scene(scene) if scene is not None else default_scene(task)
+    task_given = getattr(ctx.get_parameter_source("task"), "name", None) == "COMMANDLINE"
+    if task_given and sc.kind != task:
+        raise VitvsUsageError(f"--task {task}: the scene {scene} is a {sc.kind} scene")
     res = _resolution(resolution)
     if res is not None:
         sc = sc.with_resolution(*res)
@@ -858,7 +874,7 @@ def grasp_sim(
         recipe = sc  # what a run directory compares: not the selection or the repeat counts
         if trials is not None:
             sc = sc.with_trials(trials)
-        sc = sc.select(_names(categories), _names(instances))
+        sc = sc.select(_names(categories, "--categories"), _names(instances, "--instances"))
         cfg = GraspConfig.for_scene(
             sc,
             backbone=backbone,

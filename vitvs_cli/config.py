@@ -561,8 +561,7 @@ class ServoConfig(StrictConfig):
             raise ConfigError(f"settle_velocity must be > 0, got {self.settle_velocity}")
         if not self.divergence_factor > 1:
             raise ConfigError(f"divergence_factor must be > 1, got {self.divergence_factor}")
-        if self.pose_seed < 0:
-            raise ConfigError(f"pose_seed must be >= 0, got {self.pose_seed}")
+        check_seed(self.pose_seed, "pose_seed")
         if self.method == "dvs":
             self.dvs  # noqa: B018 - validates
         self.stop_rules()  # validates (authors: max_iterations >= 300)

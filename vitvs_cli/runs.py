@@ -179,13 +179,15 @@ def prepare_dir(
     keys: tuple[str, ...],
     prefix: str = "runs",
     extend: str | None = None,
+    shard_log: Path | None = None,
 ) -> bool:
     """Create the run directory or check that it holds work of the same configuration.
 
     keys: the config.json sections that must match (e.g. "scene", "servo", "controller");
     prefix: of the log files (`<prefix>*.jsonl`) and of the per-item files in traj/ and rrd/;
     extend: a section whose "n" may grow (more items asked for: the same recipe, extended).
-    --overwrite removes all of those first (their temporary files included).
+    --overwrite removes all of those first (their temporary files included); with a shard's
+    log (shard_log) it is refused while other logs hold work (it would delete other shards').
     Logs without a config.json are refused (their configuration is unknown).
     Returns True if it wrote a new config.json (the directory held no work).
     """
@@ -193,6 +195,18 @@ def prepare_dir(
 
     cfg_file = out / "config.json"
     item = prefix.removesuffix("s")  # runs -> run_0001.npz, trials -> trial_0001.npz
+    if overwrite and out.exists() and shard_log is not None:
+        others = [
+            f.name
+            for f in sorted(out.glob(f"{prefix}*.jsonl"))
+            if f.name != shard_log.name and f.stat().st_size > 0
+        ]
+        if others:
+            raise ConfigError(
+                f"--overwrite with --shard would delete the work of the other shards in {out} "
+                f"({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}); overwrite "
+                "without --shard first (one job), then start the shards"
+            )
     if overwrite and out.exists():
         for f in (
             list(out.glob(f"{prefix}*.jsonl"))
@@ -545,7 +559,13 @@ def run_batch(
             raise InputFileError(out, f"cannot create the run directory ({e.strerror})") from None
         stack.enter_context(locked(lfile))
         created_cfg = prepare_dir(
-            out, config, overwrite, keys, experiment.prefix, experiment.extend
+            out,
+            config,
+            overwrite,
+            keys,
+            experiment.prefix,
+            experiment.extend,
+            shard_log=lfile if sh is not None else None,
         )
         notes: list[str] = []
         done = {

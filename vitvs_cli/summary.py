@@ -66,22 +66,27 @@ WRONG_TURN_DEG = 45.0
 
 class WrongTurns(NamedTuple):
     wrong: int  # chosen turn further than WRONG_TURN_DEG from the true roll
-    judged: int  # records that know the true roll
+    judged: int  # records that know the true roll (and whose compensation decided)
     converged: int  # of the wrong ones
     unjudged: int  # rotation-compensated records without the true roll (written before it was kept)
+    undecided: int = 0  # compensation made no decision (no roll): chose no turn to judge
 
 
 def wrong_turns(records: list[dict]) -> WrongTurns | None:
     """How often rotation compensation chose a turn other than the nearest quarter turn, over
-    the servo-sim records that know the true roll (`rotation.error_deg`); None when no record
-    does. Records of a resumed directory written before the key existed are counted apart."""
+    the servo-sim records that know the true roll (`rotation.error_deg`) and whose compensation
+    decided; None when no record is judged. Records of a resumed directory written before the
+    key existed, and undecided ones (`rotation.decided` false: no roll applied), are counted
+    apart."""
     rotated = [r for r in records if r.get("rotation")]
-    judged = [r for r in rotated if r["rotation"].get("error_deg") is not None]
-    if not judged:
+    undecided = [r for r in rotated if r["rotation"].get("decided") is False]
+    decided = [r for r in rotated if r["rotation"].get("decided") is not False]
+    judged = [r for r in decided if r["rotation"].get("error_deg") is not None]
+    if not judged and not undecided:
         return None
     wrong = [r for r in judged if r["rotation"]["error_deg"] > WRONG_TURN_DEG]
     conv = sum(bool(r.get("converged")) for r in wrong)
-    return WrongTurns(len(wrong), len(judged), conv, len(rotated) - len(judged))
+    return WrongTurns(len(wrong), len(judged), conv, len(decided) - len(judged), len(undecided))
 
 
 #: The precision target of a servo run (issue 11: the classical methods' precision): end error

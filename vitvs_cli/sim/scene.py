@@ -45,8 +45,9 @@ from ..camera import D435I_COLOR, Intrinsics
 from ..errors import ConfigError, InputFileError, unknown_names
 from ..io import read_toml, typed_value
 
-#: The smallest camera image the benchmark renders (as grasp-sim's --resolution).
-MIN_CAMERA_PX = 16
+#: The camera image sides (px) the simulators render, smallest and largest: scene files and
+#: --resolution alike (a larger image exhausts memory in the renderer or in pybullet).
+CAMERA_SIDES = (16, 4096)
 
 #: The scene file of the paper's planar-poster benchmark (in the source tree, not the wheel).
 DEFAULT_SCENE_FILE = Path(__file__).resolve().parents[2] / "assets" / "scenes" / "poster.toml"
@@ -100,9 +101,10 @@ class SceneConfig:
         if not isinstance(self.intrinsics, Intrinsics):
             raise ConfigError(f"scene: intrinsics must be an Intrinsics, got {self.intrinsics!r}")
         k = self.intrinsics
-        if k.width < MIN_CAMERA_PX or k.height < MIN_CAMERA_PX:
+        lo, hi = CAMERA_SIDES
+        if not (lo <= k.width <= hi and lo <= k.height <= hi):
             raise ConfigError(
-                f"scene: intrinsics: width and height must be at least {MIN_CAMERA_PX} px, got "
+                f"scene: intrinsics: width and height must be in {lo}..{hi} px, got "
                 f"{k.width}x{k.height}"
             )
         for name in ("poster_width_m", "poster_height_m", "desired_height_m"):
@@ -223,6 +225,8 @@ def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
             vals[section][key] = typed_value(path, f"{section}.{key}", table[key], kind)
 
     image = vals["poster"].get("image")
+    if image is not None and not image.strip():
+        raise InputFileError(path, "poster.image: empty; leave the key out for the built-in poster")
     try:
         return SceneConfig(
             intrinsics=Intrinsics(**vals["camera"]),

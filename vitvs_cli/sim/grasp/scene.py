@@ -50,7 +50,7 @@ from ...camera import Intrinsics
 from ...errors import ConfigError, InputFileError, unknown_names
 from ...io import read_toml
 from ...io import typed_value as _typed
-from ..scene import R_WORLD_DOWN
+from ..scene import CAMERA_SIDES, R_WORLD_DOWN
 from .objects import get_instance
 
 _ROOT = Path(__file__).resolve().parents[3]
@@ -310,6 +310,12 @@ def top_down_grasp(xyz, yaw_deg: float) -> np.ndarray:
     return T
 
 
+#: Trials per instance at most (trial ids are MAX_REPEATS * instance number + repeat).
+MAX_REPEATS = 1000
+#: Largest grasp symmetry (equivalent grasp turns) taken: one per degree.
+MAX_SYMMETRY = 360
+
+
 @dataclass(frozen=True)
 class Category:
     name: str
@@ -325,11 +331,16 @@ class Category:
     grasp_symmetry: int = 1
 
     def __post_init__(self) -> None:
-        if self.grasp_symmetry < 0:
+        if not 0 <= self.grasp_symmetry <= MAX_SYMMETRY:
             raise ConfigError(
-                f"categories.{self.name}.grasp_symmetry: must be >= 0 (0 = any turn), "
-                f"got {self.grasp_symmetry}"
+                f"categories.{self.name}.grasp_symmetry: must be in 0..{MAX_SYMMETRY} "
+                f"(0 = any turn), got {self.grasp_symmetry}"
             )
+        seen = set()
+        for n in self.instances:
+            if n in seen:  # the same trial ids twice: one trial counted two times
+                raise ConfigError(f"categories.{self.name}.instances: {n!r} is listed twice")
+            seen.add(n)
         for n in (self.reference, *self.instances):
             inst = get_instance(n)
             if inst.category != self.name:
@@ -343,6 +354,11 @@ class Category:
             )
         if any(t < 0 for t in self.trials):
             raise ConfigError(f"categories.{self.name}.trials: counts must be >= 0")
+        if any(t > MAX_REPEATS for t in self.trials):
+            raise ConfigError(
+                f"categories.{self.name}.trials: at most {MAX_REPEATS} per instance, "
+                f"got {max(self.trials)}"
+            )
 
     def T_obj_cam_desired(self) -> np.ndarray:  # noqa: N802
         """The desired camera in the reference object's frame."""
@@ -392,6 +408,7 @@ class GraspScene:
                 if not v > 0:
                     raise ConfigError(f"{sec}.{k}: must be > 0, got {v!r}")
         self._check_features()
+        self._check_geometry()
         if not self.camera.far_m > self.camera.near_m:
             raise ConfigError("camera.far_m: must be larger than camera.near_m")
         if not 0 < self.control.alpha <= 1:
@@ -412,6 +429,40 @@ class GraspScene:
         if self.kind == "box" and self.base_offset is None:
             raise ConfigError("base_offset: a box scene needs a [base_offset] section")
         check_refine_options(self.refine)
+
+    def _check_geometry(self) -> None:
+        """Sizes, ranges and colours, named by the file's keys."""
+        lo, hi = CAMERA_SIDES
+        for k in ("width", "height"):
+            v = getattr(self.camera, k)
+            if not lo <= v <= hi:
+                raise ConfigError(f"camera.{k}: must be in {lo}..{hi} px, got {v}")
+        for name in ("table", "support"):
+            box = getattr(self, name)
+            if box is None:
+                continue
+            if not all(v > 0 for v in box.size_m):
+                raise ConfigError(f"{name}.size_m: every size must be > 0, got {list(box.size_m)}")
+            if not all(0 <= v <= 1 for v in box.rgba):
+                raise ConfigError(f"{name}.rgba: values must be in 0..1, got {list(box.rgba)}")
+        if self.placement is not None:
+            for k in ("x_m", "y_m", "yaw_deg"):
+                low, high = getattr(self.placement, k)
+                if not low <= high:
+                    raise ConfigError(
+                        f"placement.{k}: [low, high] with low <= high, got [{low}, {high}]"
+                    )
+        if self.base_offset is not None:
+            for k in ("xy_m", "yaw_deg"):
+                v = getattr(self.base_offset, k)
+                if not v >= 0:
+                    raise ConfigError(f"base_offset.{k}: a range, must be >= 0, got {v}")
+        for k in ("approach_m", "hold_s", "settle_s"):
+            v = getattr(self.grasp, k)
+            if not v >= 0:
+                raise ConfigError(f"grasp.{k}: must be >= 0, got {v}")
+        if not self.robot.finger_force_n > 0:
+            raise ConfigError(f"robot.finger_force_n: must be > 0, got {self.robot.finger_force_n}")
 
     def _check_features(self) -> None:
         """[features] as the controller will check it, named by the file's keys
@@ -487,8 +538,8 @@ class GraspScene:
 
     def with_trials(self, n: int) -> GraspScene:
         """Every instance of every category with n trials."""
-        if n < 0:
-            raise ConfigError(f"--trials must be >= 0, got {n}")
+        if not 0 <= n <= MAX_REPEATS:
+            raise ConfigError(f"--trials must be in 0..{MAX_REPEATS} (per instance), got {n}")
         cats = tuple(
             dataclasses.replace(c, trials=tuple(n for _ in c.instances)) for c in self.categories
         )
@@ -603,7 +654,7 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
             kind=vals["task"]["kind"],
             **secs,
             categories=tuple(cats),
-            refine=dict(data.get("refine", {})),
+            refine=_refine_table(path, data.get("refine", {})),
             source=str(path),
         )
     except ConfigError as e:
@@ -611,6 +662,14 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
         if msg.startswith("intrinsics: "):
             msg = "camera: " + msg.removeprefix("intrinsics: ")
         raise InputFileError(path, msg) from None
+
+
+def _refine_table(path: Path, table) -> dict:
+    if not isinstance(table, dict):
+        raise InputFileError(
+            path, f"refine: expected a table [refine] of options, got {type(table).__name__}"
+        )
+    return dict(table)
 
 
 def default_scene(task: str) -> GraspScene:

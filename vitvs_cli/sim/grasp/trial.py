@@ -68,7 +68,7 @@ from .outcome import (
     tcp_error,
 )
 from .robot import HAND, TCP, half_turn
-from .scene import GraspScene, looking_down, planar_pose
+from .scene import MAX_REPEATS, GraspScene, looking_down, planar_pose
 from .segment import DepthMaskConfig, segment_depth
 from .world import Frame, SimulationError, World, draw_setup, reference_place
 
@@ -86,8 +86,6 @@ __all__ = [
 STAGES = ("render", "features", "matching", "control", "physics", "recording")
 #: The stage a refine mode adds to STAGES (time_per_iteration_ms has it only with one).
 REFINE_STAGE = "refine"
-#: Repeats per instance that trial ids leave room for (trial_id).
-MAX_REPEATS = 1000
 #: The servo is stopped as diverging when its feature error stays above this factor times its
 #: best value and above DIVERGE_FLOOR times its first value for control.lost_window steps and
 #: grows over them (outcome.diverging).
