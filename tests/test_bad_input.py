@@ -291,6 +291,8 @@ CASES = [
     ),
     ("servo-poster-cut", [*PBVS, "--poster", "{b}/cut.jpg"], 2, "truncated JPEG"),
     ("servo-shard", [*PBVS, "--shard", "3/2"], 2, "shard"),
+    ("servo-pbvs-perturb", [*PBVS, "--perturb", "authors"], 2, "--method pbvs reads no image"),
+    ("servo-pbvs-filter", [*PBVS, "--texture-filter", "mipmap"], 2, "--texture-filter: --method"),
     ("servo-scene-noimage", [*PBVS, "--scene", "{b}/scene_noimage.toml"], 2, "poster.image: empty"),
     ("servo-record", [*PBVS, "--record", "some"], 2, "record"),
     ("servo-workers", [*PBVS, "--workers", "0"], 2, "workers"),

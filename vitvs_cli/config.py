@@ -545,6 +545,13 @@ class ServoConfig(StrictConfig):
             )
         if self.perturb not in (None, "authors", "clipped"):
             raise ConfigError(f"--perturb must be authors or clipped, got {self.perturb!r}")
+        textured = self.perturb is not None or self.texture_filter != "bilinear"
+        if self.method == "pbvs" and textured:
+            given = f"--perturb {self.perturb}" if self.perturb else "--texture-filter"
+            raise ConfigError(
+                f"{given}: --method pbvs reads no image (the true pose), so the poster's texture "
+                "changes nothing; its row would be the unperturbed one under another label"
+            )
         if self.ape_reference is None:
             object.__setattr__(self, "ape_reference", PROTOCOL_APE_REFERENCE[self.protocol])
         if self.ape_reference not in APE_REFERENCES:
