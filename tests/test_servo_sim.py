@@ -527,10 +527,15 @@ def test_perturbed_run_records_name_their_texture_and_its_wrapped_share(tmp_path
     strict protocol's seed) and the share of texels the 8-bit cast wrapped; unperturbed: none."""
     from vitvs_cli.sim.perturb import AuthorsTextures, out_of_range_fraction, perturb_float
 
-    def records(*extra):
+    def records(*extra):  # ORB: a method that sees the texture (pbvs refuses --perturb)
         out = tmp_path / "_".join(extra)
-        assert run(["servo-sim", "--method", "pbvs", "--poses", "2", "-o", str(out), *extra],
-                   capsys)[0] == 0  # fmt: skip
+        argv = ["servo-sim", "--method", "orb", "--poses", "2", "--record", "none", "-o", str(out)]
+        if "strict" in extra:
+            argv += ["--max-iterations", "2"]
+        else:
+            argv += ["--max-iterations", "300"]  # the earliest stop the authors' rules allow
+        code, _, err = run([*argv, *extra], capsys)
+        assert code == 0, err
         return [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
 
     texture = World(load_scene(), ServoConfig(method="pbvs")).texture
