@@ -6,7 +6,7 @@
 #
 #   [POSES=100] [WORKERS=2] [OUT=runs/refine] [MODES="none subpatch stride local guided"] \
 #   [PERTURBS="none authors clipped"] [POSTERS="builtin coffee"] [BACKBONE=dense-sift] \
-#   [MAX_ITERATIONS=300] [ROTATION_FINE=1] bash commands/refine_rows.sh [more servo-sim options]
+#   [MAX_ITERATIONS=300] [ROTATION_FINE=0] bash commands/refine_rows.sh [more servo-sim options]
 #
 # POSTERS: "builtin" (the procedural poster), "coffee" (scikit-image's public-domain photo,
 # needs `pip install scikit-image`; written to $OUT/poster_coffee.png) or an image file.

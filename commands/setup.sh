@@ -2,8 +2,9 @@
 # Set up vitvs in ./.venv. Usage: bash commands/setup.sh [--test]
 #   --test   also install the test tools (pytest, ruff, transformers for the peer test).
 # A torch that the base Python already has is used as it is (the venv sees system packages);
-# only when there is none is torch==2.13.0 installed (a CPU build; an unpinned torch would pull
-# a CUDA build of several GB).
+# only when there is none is torch==2.13.0 installed: a CPU build where the package index serves
+# one (this project's machines, through their pip configuration), the CUDA build of several GB on
+# plain PyPI for Linux (install a CPU torch first to avoid it; it is then used as it is).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -23,7 +24,7 @@ if [ ! -x .venv/bin/python ]; then
   fi
 fi
 if ! .venv/bin/python -c 'import torch' 2>/dev/null; then
-  echo "setup: installing torch==2.13.0 (CPU)"
+  echo "setup: installing torch==2.13.0 (the build the package index serves)"
   .venv/bin/python -m pip install -q --disable-pip-version-check torch==2.13.0
 fi
 log=$(mktemp)

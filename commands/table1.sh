@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The paper's Table I: servo-sim for every method, unperturbed and perturbed, then the report.
-#   [POSES=500] [WORKERS=1] [OUT=runs/table1] [PERTURB=authors] [WEIGHTS=FILE|DIR] [VITVS=vitvs] \
+#   [POSES=500] [WORKERS=1] [OUT=runs/table1] [PERTURB=authors] [WEIGHTS=FILE|DIR] [VITVS=.venv/bin/vitvs] \
 #     [PROTOCOL=authors|strict] [FILTER=bilinear|mipmap] [METHODS="sift orb"] \
 #     [CONDITIONS="none authors clipped"] bash commands/table1.sh [servo-sim options]
 # Methods (METHODS, default all): pbvs (the ideal reference; unperturbed only: it does not look
@@ -9,7 +9,7 @@
 # torch hub cache (`vitvs weights where`). Without them the vitvs rows are skipped, saying so;
 # nothing is downloaded. Conditions (CONDITIONS, default "none $PERTURB"): none = unperturbed,
 # authors / clipped = --perturb MODE. Each configuration gets its own run directory
-# $OUT/<method>-<unperturbed|perturbed-MODE>-<protocol>-<filter>;
+# $OUT/<method>-<unperturbed|perturbed-MODE>-<protocol>-<filter> (pbvs: no filter);
 # running again resumes (finished runs are skipped). Then:
 #   vitvs report $OUT --out $OUT/report --with-paper
 set -euo pipefail
@@ -64,8 +64,13 @@ for m in $methods; do
     [ "$m" = pbvs ] && [ "$p" != none ] && continue
     cond=$([ "$p" = none ] && echo unperturbed || echo "perturbed-$p")
     dir="$OUT/$m-$cond-$PROTOCOL-$FILTER"
-    opts=(--method "$m" --poses "$POSES" --workers "$WORKERS" --no-progress -o "$dir")
-    opts+=(--protocol "$PROTOCOL" --texture-filter "$FILTER")
+    opts=(--method "$m" --poses "$POSES" --workers "$WORKERS" --no-progress --protocol "$PROTOCOL")
+    if [ "$m" = pbvs ]; then
+      dir="$OUT/$m-$cond-$PROTOCOL"  # it sees no texture, so no filter (servo-sim refuses one)
+    else
+      opts+=(--texture-filter "$FILTER")
+    fi
+    opts+=(-o "$dir")
     [ "$p" != none ] && opts+=(--perturb "$p")
     [ "$m" = vitvs ] && opts+=(--refine none --no-rotation-fine "${vitvs_opts[@]}")  # the paper's method
     echo "table1: $m $cond -> $dir"

@@ -131,11 +131,19 @@ def test_table1_runs_the_methods_and_conditions_asked_for(tmp_path):
         "o/orb-perturbed-authors-authors-bilinear",
         "o/orb-unperturbed-authors-bilinear",
         "o/orb-perturbed-clipped-authors-bilinear",
-        "o/pbvs-unperturbed-authors-bilinear",
+        "o/pbvs-unperturbed-authors",
     ]
     assert not any(c.startswith("weights") for c in calls)
     assert "--perturb clipped" in calls[2] and "--poses 3" in calls[2]
     assert calls[-1].startswith("report o")
+    # pbvs sees no texture: no filter named (servo-sim refuses one), whatever FILTER says
+    env |= {"FILTER": "mipmap", "CONDITIONS": "none"}
+    (tmp_path / "calls").unlink()
+    done = subprocess.run(["bash", str(script)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    calls = [c for c in (tmp_path / "calls").read_text().splitlines() if c.startswith("servo")]
+    assert "--texture-filter mipmap" in calls[0] and "--texture-filter" not in calls[1]
+    assert calls[1].split(" -o ")[1].split()[0] == "o/pbvs-unperturbed-authors"
 
 
 def test_table1_skips_vitvs_rows_without_weights_and_refuses_unknown_names(tmp_path):
