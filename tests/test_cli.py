@@ -146,6 +146,14 @@ def test_match_of_featureless_images_warns_that_it_found_no_pairs(files, capsys)
     assert len(np.load(files / "m.npz")["desired_px"]) == 0
 
 
+def test_rotate_refuses_a_featureless_desired_image_naming_it(files, capsys):
+    write_image(files / "grey.png", np.full((480, 640, 3), 128, np.uint8))
+    argv = ["rotate", str(files / "grey.png"), str(files / "d.png"), *SIFT]
+    code, out, err = run([*argv, "-o", str(files / "r.json")], capsys)
+    assert code == 1 and f"{files / 'grey.png'}: desired image: 0 of its" in err
+    assert "Traceback" not in err and not (files / "r.json").exists()
+
+
 def test_rotate_writes_json_and_rrd(files, capsys):
     from vitvs_cli.rotation import rotate_image
 

@@ -184,6 +184,29 @@ def test_featureless_view_is_no_decision(cam, pair):
         assert not res.decided and res.angle_deg == 0.0 and "no decision" in res.status
 
 
+def test_a_desired_view_without_features_is_refused(cam, pair):
+    from vitvs_cli.errors import NotEnoughFeaturesError
+
+    d, c, _ = pair
+    flat = np.full_like(d, 128)
+    for backbone, found in (("dense-sift", "0 of its 22x22 patches"), ("orb", "0 orb keypoints")):
+        with pytest.raises(NotEnoughFeaturesError, match=found):
+            ViTVS(flat, cam, ViTVSConfig(backbone=backbone))
+        # matching alone may take it (no pairs is then the answer)
+        vs = ViTVS(flat, cam, ViTVSConfig(backbone=backbone), require_features=False)
+        assert len(vs.match(c)) == 0
+    # a mask leaving only two textured patches is refused too; three are enough
+    (h, w), g = d.shape[:2], 22  # the 22 x 22 patch grid of the 308 px input
+    for patches, refused in ((2, True), (3, False)):
+        mask = np.zeros((h, w), bool)
+        mask[h // 2 : h // 2 + h // g, w // 2 : w // 2 + patches * w // g + 2] = True
+        if refused:
+            with pytest.raises(NotEnoughFeaturesError, match="2 of its .* inside the desired"):
+                ViTVS(d, cam, CFG, desired_mask=mask)
+        else:
+            ViTVS(d, cam, CFG, desired_mask=mask)
+
+
 # ---- refinement stage (issue 11) ------------------------------------------------------------
 def test_refined_step_reports_status_coarse_pairs_and_stage_times(pair, cam):
     d, c, H = pair

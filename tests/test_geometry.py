@@ -5,6 +5,7 @@ from scipy.spatial.transform import Rotation
 
 from vitvs_cli.errors import ShapeError
 from vitvs_cli.geometry import (
+    adjoint,
     apply_camera_twist,
     closest_roll_deg,
     interpolate,
@@ -221,3 +222,14 @@ def test_wrap_deg_is_half_open():
     assert wrap_deg(270.0) == -90.0
     assert wrap_deg(180.0) == -180.0 and wrap_deg(-180.0) == -180.0
     assert wrap_deg(-450.0) == -90.0 and wrap_deg(45.5) == 45.5
+
+
+def test_adjoint_carries_a_body_twist_into_another_frame():
+    """The same rigid motion seen from frame a: T_a_b exp(xi_b) T_a_b^-1 = exp(Ad(T_a_b) xi_b)."""
+    rng = np.random.default_rng(3)
+    T_a_b = make_T(Rotation.random(random_state=4).as_matrix(), rng.normal(size=3))
+    xi_b = rng.normal(size=6) * 0.3
+    moved = T_a_b @ expm(twist_matrix(xi_b)) @ invert(T_a_b)
+    np.testing.assert_allclose(expm(twist_matrix(adjoint(T_a_b) @ xi_b)), moved, atol=1e-10)
+    with pytest.raises(ShapeError, match="adjoint"):
+        adjoint(np.eye(3))

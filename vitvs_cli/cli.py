@@ -143,6 +143,20 @@ def _load_pair(desired: Path | None, current: Path | None):
     return read_image(desired), read_image(current), None, f"{desired} -> {current}"
 
 
+def _controller(desired: Path | None, d_img, cam, cfg, dm, require_features: bool = True):
+    """The ViTVS controller of `match` and `rotate`; a desired image without features to
+    match on is named by its file (`match` lets it through: it reports 0 pairs)."""
+    from .controllers import ViTVS
+    from .errors import NotEnoughFeaturesError
+
+    try:
+        return ViTVS(d_img, cam, cfg, desired_mask=dm, require_features=require_features)
+    except NotEnoughFeaturesError as e:
+        if desired is None:
+            raise
+        raise NotEnoughFeaturesError(f"{desired}: {e}") from None
+
+
 def _read_masks(desired_mask, current_mask, d_size, c_size):
     from .io import read_mask
 
@@ -357,7 +371,6 @@ def match(
     the share within one patch and the median pixel error, of the refined and the coarse pairs.
     """
     from .camera import Intrinsics
-    from .controllers import ViTVS
     from .io import dumps, read_depth, write_image, write_json, write_npz
 
     _check_out(out, (".npz",), "--out")
@@ -390,7 +403,7 @@ def match(
     )
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
-    vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
+    vs = _controller(desired, d_img, cam, cfg, dm, require_features=False)
     t0 = time.perf_counter()
     ref = vs.match_refined(c_img, cm)
     match_ms = 1000.0 * (time.perf_counter() - t0)
@@ -547,7 +560,6 @@ def rotate(
     (a featureless image) nothing is written and the exit code is 1.
     """
     from .camera import Intrinsics
-    from .controllers import ViTVS
     from .io import write_json
     from .rotation import RotationUndecidedError, rotate_image
 
@@ -567,7 +579,7 @@ def rotate(
         rotation_fine=rotation_fine,
     )
     cam = Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
-    vs = ViTVS(d_img, cam, cfg, desired_mask=dm)
+    vs = _controller(desired, d_img, cam, cfg, dm)
     res = vs.compensate_rotation(c_img, cm)
     if not res.decided:
         pairs = ", ".join(f"{a:g}: {n}" for a, n in res.pairs.items())

@@ -178,6 +178,19 @@ def interpolate(T0: np.ndarray, T1: np.ndarray, t: float | np.ndarray) -> np.nda
     return out[0] if ts.ndim == 0 else out
 
 
+def adjoint(T_a_b: np.ndarray) -> np.ndarray:  # noqa: N803
+    """(6, 6) map of body twists (v, w) in frame b to the same motion as a twist in frame a:
+    [[R, [p]x R], [0, R]] with R, p of T_a_b. For an eye-in-hand camera,
+    `adjoint(T_hand_cam) @ twist` is the controller's camera twist in the hand frame."""
+    T = _check_T(T_a_b, "adjoint: T_a_b")
+    R, p = T[:3, :3], T[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[:3, 3:] = _hat(p) @ R
+    A[3:, 3:] = R
+    return A
+
+
 def apply_camera_twist(T_world_cam: np.ndarray, twist: np.ndarray, dt: float) -> np.ndarray:
     """Move a camera by a body twist held for dt seconds: T_world_cam @ se3_exp(twist * dt).
 

@@ -24,13 +24,13 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..config import ViTVSConfig, check_seed
-from ..errors import ConfigError, ShapeError
+from ..errors import ConfigError, NotEnoughFeaturesError, ShapeError
 from ..features import DenseExtractor, build_backbone
 from ..features.base import Backbone, check_rgb
 from ..features.sparse import SparseMatcher
-from ..ibvs import EmaFilter, ibvs_step
+from ..ibvs import MIN_POINTS, EmaFilter, ibvs_step
 from ..io import check_depth
-from ..matching import Correspondences, match_descriptors
+from ..matching import Correspondences, grid_valid, match_descriptors
 from ..refine import Refiner, RefineResult
 from ..rotation import (
     DenseCandidates,
@@ -61,6 +61,9 @@ class ViTVS:
     desired_mask: optional (H, W) foreground mask of the desired image (e.g. from SAM).
     backbone: optional pre-built dense backbone to share between controllers (its name and
         input size must match the config).
+    require_features: refuse (NotEnoughFeaturesError) a desired view with fewer features than
+        the control law needs (a blank image); False lets it through, for matching alone
+        (`vitvs match` reports 0 pairs).
     """
 
     def __init__(
@@ -70,6 +73,7 @@ class ViTVS:
         config: ViTVSConfig = ViTVSConfig(),  # noqa: B008 - frozen, immutable
         desired_mask: np.ndarray | None = None,
         backbone: Backbone | None = None,
+        require_features: bool = True,
     ):
         if not isinstance(config, ViTVSConfig):
             raise ConfigError(
@@ -147,6 +151,26 @@ class ViTVS:
                     "desired mask covers no patch of the feature grid "
                     f"{self._desired.grid[1]}x{self._desired.grid[0]}: nothing to match on"
                 )
+        if require_features:
+            self._check_desired_features()
+
+    def _check_desired_features(self) -> None:
+        """A desired view with fewer features than the control law's MIN_POINTS points (a blank
+        or flat image; for a dense backbone: patches with a descriptor that can be compared)
+        could never give a twist: refuse it here rather than answer every step ok=False."""
+        where = " inside the desired mask" if self.desired_mask is not None else ""
+        if self.extractor is None:
+            n = len(self._desired[0])
+            found = f"{n} {self.config.backbone} keypoints{where}"
+        else:
+            n = int(grid_valid(self._desired, self.desired_mask).sum())
+            g = self._desired.grid
+            found = f"{n} of its {g[1]}x{g[0]} patches have texture{where}"
+        if n < MIN_POINTS:
+            raise NotEnoughFeaturesError(
+                f"desired image: {found} (a blank or flat image?); the control law needs "
+                f"at least {MIN_POINTS}"
+            )
 
     def describe_config(self) -> dict:
         """The resolved configuration including the backbone's own description."""

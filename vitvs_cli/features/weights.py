@@ -478,6 +478,7 @@ def resolve_weights(
     raise WeightsError(
         f"no pretrained weights for {model}: {searched}. Get them with "
         f"`vitvs weights download {model}`, or fetch {checkpoint_url(model)} into "
-        f"{cached.parent}/, or pass --weights FILE|DIR (an official .pth file, or a Hugging Face "
-        f"{HF_REPOS[model]} directory); to run offline without DINOv2, use --backbone dense-sift"
+        f"{cached.parent}/, or pass --weights FILE|DIR (in Python ViTVSConfig(weights=...): an "
+        f"official .pth file, or a Hugging Face {HF_REPOS[model]} directory); to run offline "
+        f"without DINOv2, use --backbone dense-sift (ViTVSConfig(backbone='dense-sift'))"
     )

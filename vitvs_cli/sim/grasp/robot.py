@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ...geometry import _hat as hat
-from ...geometry import invert, make_T
+from ...geometry import adjoint, invert, make_T
 
 ARM = tuple(range(7))
 FINGERS = (9, 10)
@@ -35,16 +34,6 @@ FINGER_OPEN_M = 0.04  # per finger: 8 cm between the fingers
 _ARM_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 _HOLD_GAIN = 20.0  # 1/s, pull of the commanded velocity toward the integrated reference
 _NULL_GAIN = 0.5  # 1/s, null-space pull toward the rest posture
-
-
-def adjoint(T_a_b: np.ndarray) -> np.ndarray:  # noqa: N803
-    """(6, 6) map of twists (v, w) in frame b to frame a: [[R, [p]x R], [0, R]]."""
-    R, p = T_a_b[:3, :3], T_a_b[:3, 3]
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[:3, 3:] = hat(p) @ R
-    A[3:, 3:] = R
-    return A
 
 
 def dls(J: np.ndarray, V: np.ndarray, damping: float) -> np.ndarray:
