@@ -52,7 +52,7 @@ import numpy as np
 
 from ...config import MASK_MODES, GraspConfig
 from ...controllers import Observation
-from ...errors import ConfigError
+from ...errors import ConfigError, NotEnoughFeaturesError
 from ...geometry import invert, pose_error, roll, wrap_deg
 from ...records import GraspTrialRecord, rotation_record
 from ...refine import RefineTally
@@ -191,7 +191,12 @@ class Session:
                     f"of {cat.reference} ({status})"
                 )
             T_grasp = T_ref @ cat.T_obj_grasp()
-            ctrl = ViTVS(frame.rgb, self.K, cc, desired_mask=mask, backbone=backbone)
+            try:
+                ctrl = ViTVS(frame.rgb, self.K, cc, desired_mask=mask, backbone=backbone)
+            except NotEnoughFeaturesError as e:
+                raise SimulationError(
+                    f"categories.{cat.name}: the desired view of {cat.reference}: {e}"
+                ) from None
             self.desired[cat.name] = DesiredView(
                 cat.name,
                 cat.reference,
