@@ -331,3 +331,14 @@ def test_wrong_argument_types_are_named(pair, cam):
         with pytest.raises(ConfigError, match=needle):
             Intrinsics(**{**good, **bad})
     assert Intrinsics(**{**good, "fx": np.float32(250), "width": np.int64(320)}).width == 320
+    # a principal point outside the image (intrinsics of another resolution?) warns
+    from vitvs_cli.errors import VitvsWarning
+
+    with pytest.warns(VitvsWarning, match="principal point .* outside the 320x240 image"):
+        Intrinsics(**{**good, "cx": 640.0})
+    # from a 3x3 camera matrix, as calibrateCamera gives it; skew refused
+    K = Intrinsics(**good).K
+    assert Intrinsics.from_matrix(K, 320, 240) == Intrinsics(**good)
+    for bad in (K[:2], K + np.array([[0, 1.0, 0], [0, 0, 0], [0, 0, 0]])):
+        with pytest.raises(ConfigError, match="camera matrix"):
+            Intrinsics.from_matrix(bad, 320, 240)

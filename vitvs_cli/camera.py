@@ -7,12 +7,13 @@ Normalized coordinates are x = (u - cx) / fx, y = (v - cy) / fy in the OpenCV ca
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, InputFileError, unknown_names
+from .errors import ConfigError, InputFileError, VitvsWarning, unknown_names
 from .io import read_json
 
 _KEYS = ("fx", "fy", "cx", "cy", "width", "height")
@@ -55,6 +56,13 @@ class Intrinsics:
         if not (self.width > 0 and self.height > 0):
             raise ConfigError(
                 f"intrinsics: width and height must be > 0, got {self.width}x{self.height}"
+            )
+        if not (-0.5 <= self.cx <= self.width - 0.5 and -0.5 <= self.cy <= self.height - 0.5):
+            warnings.warn(
+                f"intrinsics: the principal point ({self.cx:g}, {self.cy:g}) lies outside the "
+                f"{self.width}x{self.height} image (cx, cy in pixels of this resolution?)",
+                VitvsWarning,
+                stacklevel=3,
             )
 
     @property
@@ -112,6 +120,20 @@ class Intrinsics:
             )
         except (TypeError, ValueError) as e:
             raise ConfigError(f"{source}: values must be numbers ({e})") from None
+
+    @classmethod
+    def from_matrix(cls, K: np.ndarray, width: int, height: int) -> Intrinsics:  # noqa: N803
+        """From a 3x3 camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (e.g. OpenCV's
+        calibrateCamera) and the image size it belongs to; skew is refused."""
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ConfigError(f"intrinsics: a camera matrix is 3x3, got shape {K.shape}")
+        if K[0, 1] != 0 or K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+            raise ConfigError(
+                "intrinsics: the camera matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] "
+                f"(no skew), got {K.tolist()}"
+            )
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
 
     @classmethod
     def from_json(cls, path: str | Path) -> Intrinsics:

@@ -35,6 +35,7 @@ wrong types are errors that name the file and the key.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from numbers import Real
 from pathlib import Path
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import D435I_COLOR, Intrinsics
-from ..errors import ConfigError, InputFileError, unknown_names
+from ..errors import ConfigError, InputFileError, VitvsWarning, unknown_names
 from ..io import read_toml, typed_value
 
 #: The camera image sides (px) the simulators render, smallest and largest: scene files and
@@ -228,17 +229,27 @@ def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
     if image is not None and not image.strip():
         raise InputFileError(path, "poster.image: empty; leave the key out for the built-in poster")
     try:
-        return SceneConfig(
-            intrinsics=Intrinsics(**vals["camera"]),
-            poster_width_m=vals["poster"]["width_m"],
-            poster_height_m=vals["poster"]["height_m"],
-            poster_z_m=vals["poster"]["z_m"],
-            poster_image=None if image is None else (path.parent / image),
-            background_grey=vals["poster"]["background_grey"],
-            desired_height_m=vals["desired"]["height_m"],
-        )
+        with warnings.catch_warnings(record=True) as caught:  # said once the scene is valid
+            warnings.simplefilter("always", VitvsWarning)
+            scene = SceneConfig(
+                intrinsics=Intrinsics(**vals["camera"]),
+                poster_width_m=vals["poster"]["width_m"],
+                poster_height_m=vals["poster"]["height_m"],
+                poster_z_m=vals["poster"]["z_m"],
+                poster_image=None if image is None else (path.parent / image),
+                background_grey=vals["poster"]["background_grey"],
+                desired_height_m=vals["desired"]["height_m"],
+            )
     except ConfigError as e:
-        msg = str(e).removeprefix("scene: ").replace("intrinsics: ", "camera: ")
-        for field, key in _FIELD_KEYS.items():
-            msg = msg.replace(field, key)
-        raise InputFileError(path, msg) from None
+        raise InputFileError(path, _scene_message(e)) from None
+    for w in caught:
+        warnings.warn(f"{path}: {_scene_message(w.message)}", w.category, stacklevel=2)
+    return scene
+
+
+def _scene_message(e: Exception | Warning) -> str:
+    """A SceneConfig message in the file's own terms (camera.width, not intrinsics.width)."""
+    msg = str(e).removeprefix("scene: ").replace("intrinsics: ", "camera: ")
+    for field, key in _FIELD_KEYS.items():
+        msg = msg.replace(field, key)
+    return msg
