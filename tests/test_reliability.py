@@ -436,6 +436,27 @@ def test_7_truncated_jpeg_is_refused(tmp_path, pair):
         read_image(tmp_path / "headers.jpg")
 
 
+def test_images_are_read_upright_as_their_exif_says_rgb_without_alpha(tmp_path):
+    from PIL import Image
+
+    a = np.zeros((40, 60, 3), np.uint8)
+    a[:10, :20] = (255, 0, 0)  # a red block top-left
+    im = Image.fromarray(a)
+    exif = im.getexif()
+    exif[0x0112] = 6  # "rotate 90 deg clockwise to display", as a phone held upright writes
+    im.save(tmp_path / "phone.jpg", exif=exif.tobytes(), quality=95)
+    up = read_image(tmp_path / "phone.jpg")
+    assert up.shape == (60, 40, 3)  # displayed upright: the red block is now top-right
+    assert up[:20, -10:, 0].mean() > 200 and up[:20, -10:, 2].mean() < 50
+    assert up[-20:, :10].mean() < 30
+    # alpha dropped, colour kept as RGB; 16-bit scaled to 8
+    rgba = np.dstack([a, np.full(a.shape[:2], 9, np.uint8)])
+    Image.fromarray(rgba).save(tmp_path / "rgba.png")
+    np.testing.assert_array_equal(read_image(tmp_path / "rgba.png"), a)
+    cv2.imwrite(str(tmp_path / "c16.png"), (a[:, :, ::-1].astype(np.uint16) * 257))
+    np.testing.assert_array_equal(read_image(tmp_path / "c16.png"), a)
+
+
 # 8. a failed run leaves no config.json -------------------------------------------------------
 def test_8_a_batch_that_fails_before_its_first_item_leaves_nothing(tmp_path):
     out = tmp_path / "r"

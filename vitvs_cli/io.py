@@ -165,14 +165,14 @@ def _truncated(path: Path) -> str | None:
     return "truncated JPEG (its headers end before the image data)"
 
 
-def _imread(path: Path, what: str) -> np.ndarray:
-    """cv2.imread(IMREAD_UNCHANGED) with one error of ours for an unreadable or cut file."""
+def _imread(path: Path, what: str, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """cv2.imread(path, flags) with one error of ours for an unreadable or cut file."""
     problem = _truncated(path)
     if problem is not None:
         raise InputFileError(path, problem)
     try:
         with quiet_stderr():
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            img = cv2.imread(str(path), flags)
     except cv2.error as e:  # OpenCV refuses rather than fails for some files
         why = "too large to decode" if "MAX_IMAGE_PIXELS" in str(e) else "OpenCV refused it"
         raise InputFileError(path, f"cannot read as {what} ({why})") from None
@@ -182,18 +182,18 @@ def _imread(path: Path, what: str) -> np.ndarray:
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB. Grey images are expanded; alpha is dropped; 16-bit is scaled."""
+    """(H, W, 3) uint8 RGB, turned upright as its EXIF orientation says (as viewers show a
+    phone photo). Grey images are expanded; alpha is dropped; 16-bit is scaled."""
     path = Path(path)
     _check_exists(path)
-    img = _imread(path, "an image")
+    # ANYCOLOR drops alpha and, unlike UNCHANGED, applies the EXIF orientation
+    img = _imread(path, "an image", cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     if img.dtype == np.uint16:
         img = (img / 257.0).round().astype(np.uint8)
     elif img.dtype != np.uint8:
         raise InputFileError(path, f"unsupported pixel type {img.dtype}")
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-    elif img.shape[2] == 4:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
     else:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     if img.shape[0] < MIN_IMAGE_SIDE or img.shape[1] < MIN_IMAGE_SIDE:
