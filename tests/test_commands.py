@@ -185,7 +185,9 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
     import subprocess
 
     script = Path(__file__).resolve().parents[1] / "commands" / "refine_rows.sh"
-    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "OUT": "o"}
+    # the script works from the repository root: its OUT goes under tmp_path, not there
+    o, p = str(tmp_path / "o"), str(tmp_path / "p")
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "OUT": o}
     env |= {"POSTERS": "builtin", "PERTURBS": "none authors", "MODES": "local"}
     done = subprocess.run(
         ["bash", str(script)], env=env | {"ROTATION_FINE": "1"}, capture_output=True, text=True
@@ -193,13 +195,13 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
     assert done.returncode == 0, done.stderr
     calls = [c for c in (tmp_path / "calls").read_text().splitlines() if c.startswith("servo")]
     assert [c.split(" -o ")[1].split()[0] for c in calls] == [
-        "o/builtin_none_local_fine",
-        "o/builtin_authors_local_fine",
+        f"{o}/builtin_none_local_fine",
+        f"{o}/builtin_authors_local_fine",
     ]
     assert all("--rotation-fine" in c for c in calls) and "--perturb authors" in calls[1]
-    plain = subprocess.run(["bash", str(script)], env=env | {"OUT": "p"}, capture_output=True)
+    plain = subprocess.run(["bash", str(script)], env=env | {"OUT": p}, capture_output=True)
     assert plain.returncode == 0, plain.stderr
-    calls = [c for c in (tmp_path / "calls").read_text().splitlines() if " -o p/" in c]
+    calls = [c for c in (tmp_path / "calls").read_text().splitlines() if f" -o {p}/" in c]
     # a plain row says so, so that it keeps its meaning whatever the default becomes
     assert len(calls) == 2 and all("--no-rotation-fine" in c.split() for c in calls)
     bad = subprocess.run(

@@ -299,7 +299,7 @@ def test_depth_that_is_not_metres_is_refused_or_warned(pair, cam):
         ViTVS(d, cam, ViTVSConfig(backbone="orb")).step(c, lambda px: ["a"] * len(px))
 
 
-def test_wrong_argument_types_are_named(pair, cam):
+def test_wrong_argument_types_are_named(pair, cam, tmp_path):
     from vitvs_cli.camera import Intrinsics
 
     d, _, _ = pair
@@ -331,11 +331,23 @@ def test_wrong_argument_types_are_named(pair, cam):
         with pytest.raises(ConfigError, match=needle):
             Intrinsics(**{**good, **bad})
     assert Intrinsics(**{**good, "fx": np.float32(250), "width": np.int64(320)}).width == 320
-    # a principal point outside the image (intrinsics of another resolution?) warns
+    # a principal point outside the image (intrinsics of another resolution?) is noted; an
+    # intrinsics file with one warns, naming the file
+    import json
+    import warnings
+
     from vitvs_cli.errors import VitvsWarning
 
-    with pytest.warns(VitvsWarning, match="principal point .* outside the 320x240 image"):
-        Intrinsics(**{**good, "cx": 640.0})
+    assert Intrinsics(**good).principal_point_note() is None
+    assert "outside the 320x240 image" in Intrinsics(**{**good, "cx": 640.0}).principal_point_note()
+    f = tmp_path / "k.json"
+    f.write_text(json.dumps({**good, "cy": -3.0}))
+    with pytest.warns(VitvsWarning, match=f"{f}: the principal point \\(160, -3\\) lies outside"):
+        Intrinsics.from_json(f)
+    f.write_text(json.dumps(good))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Intrinsics.from_json(f)
     # from a 3x3 camera matrix, as calibrateCamera gives it; skew refused
     K = Intrinsics(**good).K
     assert Intrinsics.from_matrix(K, 320, 240) == Intrinsics(**good)

@@ -57,13 +57,16 @@ class Intrinsics:
             raise ConfigError(
                 f"intrinsics: width and height must be > 0, got {self.width}x{self.height}"
             )
-        if not (-0.5 <= self.cx <= self.width - 0.5 and -0.5 <= self.cy <= self.height - 0.5):
-            warnings.warn(
-                f"intrinsics: the principal point ({self.cx:g}, {self.cy:g}) lies outside the "
-                f"{self.width}x{self.height} image (cx, cy in pixels of this resolution?)",
-                VitvsWarning,
-                stacklevel=3,
-            )
+
+    def principal_point_note(self) -> str | None:
+        """What is odd about the principal point, or None: outside the image means intrinsics
+        of another resolution, or cx, cy swapped (the files that give intrinsics warn)."""
+        if -0.5 <= self.cx <= self.width - 0.5 and -0.5 <= self.cy <= self.height - 0.5:
+            return None
+        return (
+            f"the principal point ({self.cx:g}, {self.cy:g}) lies outside the "
+            f"{self.width}x{self.height} image (cx, cy in pixels of this resolution?)"
+        )
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 - the usual name of the camera matrix
@@ -141,9 +144,12 @@ class Intrinsics:
         path = Path(path)
         d = read_json(path, "an intrinsics file")
         try:
-            return cls.from_dict(d, source=str(path))
+            K = cls.from_dict(d, source=str(path))
         except ConfigError as e:
             raise InputFileError(path, str(e).removeprefix(f"{path}: ")) from None
+        if (note := K.principal_point_note()) is not None:
+            warnings.warn(f"{path}: {note}", VitvsWarning, stacklevel=2)
+        return K
 
     def scaled(self, width: int, height: int) -> Intrinsics:
         """The same camera at another image resolution (pixel-centre convention kept)."""

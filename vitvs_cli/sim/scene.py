@@ -229,27 +229,20 @@ def load_scene(path: str | Path = DEFAULT_SCENE_FILE) -> SceneConfig:
     if image is not None and not image.strip():
         raise InputFileError(path, "poster.image: empty; leave the key out for the built-in poster")
     try:
-        with warnings.catch_warnings(record=True) as caught:  # said once the scene is valid
-            warnings.simplefilter("always", VitvsWarning)
-            scene = SceneConfig(
-                intrinsics=Intrinsics(**vals["camera"]),
-                poster_width_m=vals["poster"]["width_m"],
-                poster_height_m=vals["poster"]["height_m"],
-                poster_z_m=vals["poster"]["z_m"],
-                poster_image=None if image is None else (path.parent / image),
-                background_grey=vals["poster"]["background_grey"],
-                desired_height_m=vals["desired"]["height_m"],
-            )
+        scene = SceneConfig(
+            intrinsics=Intrinsics(**vals["camera"]),
+            poster_width_m=vals["poster"]["width_m"],
+            poster_height_m=vals["poster"]["height_m"],
+            poster_z_m=vals["poster"]["z_m"],
+            poster_image=None if image is None else (path.parent / image),
+            background_grey=vals["poster"]["background_grey"],
+            desired_height_m=vals["desired"]["height_m"],
+        )
     except ConfigError as e:
-        raise InputFileError(path, _scene_message(e)) from None
-    for w in caught:
-        warnings.warn(f"{path}: {_scene_message(w.message)}", w.category, stacklevel=2)
+        msg = str(e).removeprefix("scene: ").replace("intrinsics: ", "camera: ")
+        for field, key in _FIELD_KEYS.items():
+            msg = msg.replace(field, key)
+        raise InputFileError(path, msg) from None
+    if (note := scene.intrinsics.principal_point_note()) is not None:
+        warnings.warn(f"{path}: camera: {note}", VitvsWarning, stacklevel=2)
     return scene
-
-
-def _scene_message(e: Exception | Warning) -> str:
-    """A SceneConfig message in the file's own terms (camera.width, not intrinsics.width)."""
-    msg = str(e).removeprefix("scene: ").replace("intrinsics: ", "camera: ")
-    for field, key in _FIELD_KEYS.items():
-        msg = msg.replace(field, key)
-    return msg

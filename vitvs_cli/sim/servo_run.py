@@ -108,10 +108,15 @@ def build_controller(cfg: ServoConfig, renderer: PosterRenderer, T_goal: np.ndar
 
         return PhotometricVS(desired.rgb, desired.depth, K, cfg.dvs)
     from ..controllers import ViTVS
+    from ..errors import NotEnoughFeaturesError
 
     if c.is_sparse:  # the classical baselines work in grey: a grey desired view too
         desired = renderer.render(T_goal, grey=True)
-    return ViTVS(desired.image, K, c)
+    try:
+        return ViTVS(desired.image, K, c)
+    except NotEnoughFeaturesError as e:
+        poster = renderer.scene.poster_image or "the built-in poster"
+        raise NotEnoughFeaturesError(f"the desired view of {poster}: {e}") from None
 
 
 class World:

@@ -41,13 +41,14 @@ Camera, Robot, Box, Control, Features, Start, Placement, BaseOffset, GraspMotion
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ...camera import Intrinsics
-from ...errors import ConfigError, InputFileError, unknown_names
+from ...errors import ConfigError, InputFileError, VitvsWarning, unknown_names
 from ...io import read_toml
 from ...io import typed_value as _typed
 from ..scene import CAMERA_SIDES, R_WORLD_DOWN
@@ -650,7 +651,7 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
                 trials = tuple(trials for _ in c["instances"])
             cats.append(Category(name=name, **{**c, "trials": trials}))
         secs = {k: None if vals[k] is None else cls(**vals[k]) for k, cls in SECTION_TYPES.items()}
-        return GraspScene(
+        scene = GraspScene(
             kind=vals["task"]["kind"],
             **secs,
             categories=tuple(cats),
@@ -662,6 +663,9 @@ def load_grasp_scene(path: str | Path) -> GraspScene:
         if msg.startswith("intrinsics: "):
             msg = "camera: " + msg.removeprefix("intrinsics: ")
         raise InputFileError(path, msg) from None
+    if (note := scene.intrinsics.principal_point_note()) is not None:
+        warnings.warn(f"{path}: camera: {note}", VitvsWarning, stacklevel=2)
+    return scene
 
 
 def _refine_table(path: Path, table) -> dict:

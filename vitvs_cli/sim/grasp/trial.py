@@ -52,7 +52,7 @@ import numpy as np
 
 from ...config import MASK_MODES, GraspConfig
 from ...controllers import Observation
-from ...errors import ConfigError, NotEnoughFeaturesError
+from ...errors import ConfigError
 from ...geometry import invert, pose_error, roll, wrap_deg
 from ...records import GraspTrialRecord, rotation_record
 from ...refine import RefineTally
@@ -191,12 +191,11 @@ class Session:
                     f"of {cat.reference} ({status})"
                 )
             T_grasp = T_ref @ cat.T_obj_grasp()
-            try:
-                ctrl = ViTVS(frame.rgb, self.K, cc, desired_mask=mask, backbone=backbone)
-            except NotEnoughFeaturesError as e:
-                raise SimulationError(
-                    f"categories.{cat.name}: the desired view of {cat.reference}: {e}"
-                ) from None
+            # a view with too few features (AKAZE on the mug at low resolutions) fails its
+            # category's trials one by one, recorded, rather than the whole run
+            ctrl = ViTVS(
+                frame.rgb, self.K, cc, desired_mask=mask, backbone=backbone, require_features=False
+            )
             self.desired[cat.name] = DesiredView(
                 cat.name,
                 cat.reference,
