@@ -553,6 +553,23 @@ def test_9_ignored_options_are_warned_about(tmp_path, capfd, option, warning, us
     assert code == 0 and err == ""
 
 
+def test_9_options_the_method_does_not_use_are_warned_about(tmp_path, capfd):
+    m = ["-o", str(tmp_path / "m.npz")]
+    code, _, err = run(["match", "--backbone", "orb", "--refine-option", "min_pairs=4", *m], capfd)
+    assert code == 0
+    assert err.strip() == "vitvs: warning: --refine-option is ignored with --backbone orb " + (
+        "(nothing refines)"
+    )
+    sim = ["servo-sim", "--method", "pbvs", "--protocol", "strict", "--max-iterations", "3"]
+    sim += ["--poses", "1", "--no-progress", "-o", str(tmp_path / "r")]
+    code, _, err = run([*sim, "--refine-option", "min_pairs=4", "--dvs-gain", "2"], capfd)
+    assert code == 0
+    assert err.splitlines() == [
+        "vitvs: warning: --refine-option is ignored with --method pbvs (nothing refines)",
+        "vitvs: warning: --dvs-gain is ignored with --method pbvs (only dvs uses it)",
+    ]
+
+
 @pytest.mark.parametrize("overwrite", [False, True])
 def test_9_stale_temporary_files_are_removed(overwrite, tmp_path):
     out = tmp_path / "r"

@@ -290,6 +290,16 @@ def _rotation_and_refine(ctx: typer.Context) -> dict:
     )
 
 
+def _warn_unused_refine_options(ctx: typer.Context, refine_mode: str, what: str) -> None:
+    """--refine-option given where the resolved mode is none (a sparse backbone, pbvs, dvs)
+    without --refine none (that case warns already): nothing uses them."""
+    p = ctx.params
+    if p["refine_option"] and p["refine"] != "none" and refine_mode == "none":
+        warnings.warn(
+            f"--refine-option is ignored with {what} (nothing refines)", VitvsWarning, stacklevel=2
+        )
+
+
 def _controller_config(ctx: typer.Context, front_end: dict, **kw):
     kw = {**front_end, **kw}
     given = {k: kw.get(k) for k in ("weights", "layer", "facet")}
@@ -401,6 +411,7 @@ def match(
         refine=refine,
         refine_options=_refine_options(refine_option, refine),
     )
+    _warn_unused_refine_options(ctx, cfg.refine_mode, f"--backbone {backbone}")
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
     vs = _controller(desired, d_img, cam, cfg, dm, require_features=False)
@@ -742,6 +753,16 @@ def servo_sim(
     why = "--method vitvs with rotation compensation"
     _check_recheck(rotation_recheck, cfg.compensates_rotation, why)
     warn_unused_options(backbone if method == "vitvs" else method, weights=weights)
+    mode, what = cfg.controller.refine_mode, f"--backbone {backbone}"
+    if method != "vitvs":
+        mode, what = "none", f"--method {method}"
+    _warn_unused_refine_options(ctx, mode, what)
+    if method != "dvs" and dvs_gain != S.dvs_gain:
+        warnings.warn(
+            f"--dvs-gain is ignored with --method {method} (only dvs uses it)",
+            VitvsWarning,
+            stacklevel=1,
+        )
     records, skipped, notes = run_benchmark(
         out,
         sc,
@@ -898,6 +919,7 @@ def grasp_sim(
         )
     _check_recheck(rotation_recheck, rotation_compensation, "rotation compensation")
     warn_unused_options(backbone, weights=weights)
+    _warn_unused_refine_options(ctx, cfg.controller.refine_mode, f"--backbone {backbone}")
     out = Path("runs") / sc.kind if out is None else out
     records, skipped, notes = run_trials(
         out,
