@@ -184,6 +184,16 @@ def test_featureless_view_is_no_decision(cam, pair):
         assert not res.decided and res.angle_deg == 0.0 and "no decision" in res.status
 
 
+def test_pixel_error_is_the_median_pair_distance_and_zero_at_the_goal(cam, pair):
+    d, c, _ = pair
+    depth = np.full(c.shape[:2], 0.6, np.float32)
+    out = ViTVS(d, cam, CFG).step(c, depth)
+    pc = out.correspondences
+    want = np.median(np.hypot(*(pc.current_px - pc.desired_px).T))
+    assert out.pixel_error_px == pytest.approx(want) and out.pixel_error_px > 1.0
+    assert ViTVS(d, cam, CFG).step(d, depth).pixel_error_px == 0.0
+
+
 def test_a_desired_view_without_features_is_refused(cam, pair):
     from vitvs_cli.errors import NotEnoughFeaturesError
 

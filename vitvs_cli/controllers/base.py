@@ -101,8 +101,19 @@ class StepResult:
 
     @property
     def error_norm(self) -> float:
-        """|e| of the step (NaN where the method has no feature error)."""
+        """|e| of the step in normalised image coordinates (about pixels / fx; NaN where the
+        method has no feature error)."""
         return self.ibvs.error_norm
+
+    @property
+    def pixel_error_px(self) -> float:
+        """Median distance in pixels between the desired and the current point of the pairs
+        steered on (NaN without pairs): what a robot loop can stop on, e.g. below 0.5 px for a
+        few steps; it does not depend on the gain, as the twist does."""
+        c = self.correspondences
+        if len(c) == 0:
+            return float("nan")
+        return float(np.median(np.linalg.norm(c.current_px - c.desired_px, axis=1)))
 
 
 @runtime_checkable
