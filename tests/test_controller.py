@@ -364,3 +364,50 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
     for bad in (K[:2], K + np.array([[0, 1.0, 0], [0, 0, 0], [0, 0, 0]])):
         with pytest.raises(ConfigError, match="camera matrix"):
             Intrinsics.from_matrix(bad, 320, 240)
+
+
+def test_the_readme_robot_loop_runs_as_written_and_converges():
+    """The README's "In your own robot loop" code, run as it stands (dense-sift for the DINOv2
+    default, which has no weights here) against the poster renderer as camera and robot."""
+    import re
+    from pathlib import Path
+
+    from vitvs_cli.geometry import apply_camera_twist, make_T, pose_error
+    from vitvs_cli.sim.poster import PosterRenderer
+    from vitvs_cli.sim.scene import SceneConfig
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## In your own robot loop", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert "ViTVSConfig()" in code
+    code = code.replace("ViTVSConfig()", 'ViTVSConfig(backbone="dense-sift")', 1)
+    scene = SceneConfig()
+    renderer = PosterRenderer(scene)
+    goal = scene.T_world_desired
+    state = {"T": goal @ make_T(np.eye(3), np.array([0.02, -0.01, -0.03])), "steps": 0}
+
+    class Camera:
+        def rgb(self):
+            return renderer.render(state["T"]).rgb
+
+        def depth(self):
+            return renderer.render(state["T"]).depth
+
+    class Robot:
+        def roll_camera(self, angle_rad):
+            state["T"] = state["T"] @ make_T(
+                cv2.Rodrigues(np.array([0.0, 0.0, angle_rad]))[0], np.zeros(3)
+            )
+
+        def stop(self):
+            raise AssertionError("the loop lost its pairs")
+
+        def send_camera_twist(self, twist):
+            state["T"] = apply_camera_twist(state["T"], twist, 1.0)  # dt = 1 s, as servo-sim
+            state["steps"] += 1
+            assert state["steps"] < 400, "the README's loop did not stop"
+
+    names = {"desired_rgb": renderer.render(goal).rgb, "camera": Camera(), "robot": Robot()}
+    exec(compile(code, "README.md", "exec"), names)
+    t_err, r_err = pose_error(state["T"], goal)
+    assert t_err < 0.002 and np.degrees(r_err) < 0.2
