@@ -328,6 +328,9 @@ def plot_trajectories(g: ServoGroup, trajs: _TrajCache, sample: int, path: Path)
     return _save(fig, path)
 
 
+_FEW_RUNS = 5  # bins with fewer runs than this are drawn hollow: their rate says little
+
+
 def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: float = 20.0):
     fig = _figure(10, 7)
     ax, axn = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
@@ -343,12 +346,18 @@ def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: fl
         k = np.bincount(idx, weights=conv, minlength=len(mids))
         rate = np.where(n > 0, 100 * k / np.maximum(n, 1), np.nan)
         ax.plot(mids, rate, marker="o", color=c, label=g.label)
+        few = (n > 0) & (n < _FEW_RUNS)  # a rate of one or two runs: drawn hollow
+        ax.plot(mids[few], rate[few], "o", mfc="white", mec=c, zorder=3)
         axn.step(edges, np.r_[n, n[-1]], where="post", color=c, lw=1)
     ax.set_ylabel("converged runs (%)")
     ax.set_ylim(-3, 103)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"Convergence vs initial rotation error ({width:g}° bins)")
+    # below the plot: with many rows a legend inside covers the curves
+    fig.legend(loc="outside lower center", ncols=1 if len(groups) > 4 else 2, fontsize=8)
+    ax.set_title(
+        f"Convergence vs initial rotation error ({width:g}° bins; hollow: fewer than "
+        f"{_FEW_RUNS} runs in the bin)"
+    )
     axn.set_xlabel("initial rotation error to the desired pose (deg)")
     axn.set_ylabel("runs per bin")
     axn.grid(True, alpha=0.3)
