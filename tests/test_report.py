@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -940,3 +941,12 @@ def test_a_report_that_fails_half_way_leaves_out_as_it_was(tmp_path, monkeypatch
     res = write_report([d], out)
     assert "| 2 (2 conv.) |" in (out / "table1.md").read_text()
     assert res.written[0] == out / "index.md" and all(p.parent == out for p in res.written)
+
+
+def test_wilson_interval_known_values():
+    from vitvs_cli.summary import wilson_interval
+
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)  # not empty at 0/n
+    assert wilson_interval(500, 500) == pytest.approx((0.9924, 1.0), abs=1e-4)
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))

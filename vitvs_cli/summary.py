@@ -38,6 +38,18 @@ def mean_std(xs: Iterable) -> tuple[float, float]:
     return float(a.mean()), float(a.std())
 
 
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% (z = 1.96) Wilson score interval of a rate k/n, as fractions; (nan, nan) for n = 0.
+    Unlike p +- z sqrt(p(1-p)/n) it stays inside [0, 1] and is not empty at 0/n or n/n."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def summarize(records: list[dict]) -> dict:
     """Per-group summary: convergence over all runs, the rest over converged runs.
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_path
+from ..summary import wilson_interval
 from .inputs import ServoGroup, alpha_families  # noqa: F401 - alpha_families re-exported
 from .paper import PAPER_TABLE1, SECTIONS, paper_match
 from .tables import _fps
@@ -41,20 +42,21 @@ def _colors(n: int) -> list:
 
 
 def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool, path: Path):
-    items = [
-        (f"{g.label} (n={len(g.records)})", 100 * summaries[g.label]["convergence_rate"], False)
-        for g in groups
-    ]
+    items = []
+    for g in groups:
+        s = summaries[g.label]
+        ci = wilson_interval(s["converged"], s["runs"])
+        items.append((f"{g.label} (n={s['runs']})", 100 * s["convergence_rate"], False, ci))
     if with_paper:
         items += [
-            (r.label, r.cell("convergence_pct")[0], True)
+            (r.label, r.cell("convergence_pct")[0], True, None)
             for r in PAPER_TABLE1
             if r.cell("convergence_pct") is not None
         ]
     fig = _figure(9, 1.6 + 0.38 * len(items))
     ax = fig.add_subplot()
     y = np.arange(len(items))[::-1]
-    for yi, (_, v, quoted) in zip(y, items, strict=True):
+    for yi, (_, v, quoted, ci) in zip(y, items, strict=True):
         ax.barh(
             yi,
             v,
@@ -62,14 +64,25 @@ def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool
             hatch="//" if quoted else None,
             edgecolor="0.3",
         )
-        ax.text(min(v, 100) + 1, yi, f"{v:.1f}%", va="center", fontsize=8)
-    ax.set_yticks(y, [label for label, _, _ in items], fontsize=8)
+        right = v
+        if ci is not None and np.isfinite(ci[0]):
+            lo, hi = 100 * ci[0], 100 * ci[1]
+            ax.errorbar(v, yi, xerr=[[v - lo], [hi - v]], fmt="none", ecolor="0.15", capsize=3)
+            right = hi
+        ax.text(min(right, 100) + 1, yi, f"{v:.1f}%", va="center", fontsize=8)
+    ax.set_yticks(y, [item[0] for item in items], fontsize=8)
     ax.set_xlim(0, 112)
     ax.set_xlabel("converged runs (%)")
     ax.set_title("Convergence rate per configuration (planar-poster benchmark)")
     from matplotlib.patches import Patch
 
-    handles = [Patch(facecolor="tab:blue", edgecolor="0.3", label="measured (these logs)")]
+    handles = [
+        Patch(
+            facecolor="tab:blue",
+            edgecolor="0.3",
+            label="measured (these logs; whiskers: 95% Wilson interval of the rate)",
+        )
+    ]
     if with_paper:
         handles.append(
             Patch(
