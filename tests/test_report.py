@@ -22,6 +22,7 @@ from vitvs_cli.report import (
     grasp_precision_table,
     group_runs,
     outcomes_table,
+    paired_table,
     precision_table,
     read_run_dir,
     read_timings,
@@ -235,6 +236,27 @@ def test_outcomes_count_stops_and_convergence_by_wrapped_share(tmp_path):
     cells = "| 2 (2 conv.) | 1 (1 conv.) | 0 | 1 (0 conv.) | 13.2% | 1/1 | 1/1 | 0/0 | 0/0 | 1/2 |"
     assert cells in line
     assert c["wrapped_runs"] == "0" and c["wrapped_bin0_runs"] == ""  # unperturbed: no share
+
+
+def test_paired_counts_runs_of_rows_with_the_same_starts(tmp_path):
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    other = ServoConfig(method="orb", pose_seed=7)  # other starts: paired with nothing
+    conv = {"o": (1, 1, 0, 0, 1), "a": (1, 0, 1, 0, 1), "x": (1, 1, 1, 1, 1)}
+    for name, cfg in (("o", orb), ("a", akaze), ("x", other)):
+        rows = [(bool(c), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for c in conv[name]]
+        make_run_dir(tmp_path / name, cfg, make_records(cfg, rows), traj=False)
+    groups, _ = groups_of(tmp_path)
+    t = paired_table(groups)
+    (row,) = csv_rows(t["csv"])  # the pose-seed-7 row pairs with neither
+    labels = {g.servo["method"] + str(g.servo["pose_seed"]): g.label for g in groups}
+    assert {row["row_a"], row["row_b"]} == {labels["orb41"], labels["akaze41"]}
+    a_only, b_only = (row["a_only"], row["b_only"])
+    assert (row["paired"], row["both"], row["neither"]) == ("5", "2", "1")
+    assert sorted((a_only, b_only)) == ["1", "1"] and float(row["p_mcnemar"]) == 1.0
+    # runs that drew other textures are not paired; no common starts: no table
+    make_run_dir(tmp_path / "x", other, make_records(other, [ROWS[0]]), traj=False)
+    groups, _ = groups_of(tmp_path / "x")
+    assert paired_table(groups) is None
 
 
 def test_precision_cost_needs_the_same_configuration_without_refinement(tmp_path):
@@ -583,6 +605,8 @@ def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
         "precision.csv",
         "outcomes.md",
         "outcomes.csv",
+        "paired.md",  # the alpha rows and pbvs share their starts
+        "paired.csv",
         "table2.md",
         "table2.csv",
         "grasp_precision.md",

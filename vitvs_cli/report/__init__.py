@@ -1,9 +1,9 @@
 """`vitvs report`: the paper's tables and figures from run logs. Reads files only; never simulates.
 
 Modules: inputs (finding and reading logs, merging shards and copies, grouping rows), tables
-(Table I, II, precision, outcomes, frame rate, ours beside the paper's), paper (the published
-numbers, quoted), plots (one function per PNG) and index (write_report: every table and plot
-plus index.md).
+(Table I, II, precision, outcomes, paired, frame rate, ours beside the paper's), paper (the
+published numbers, quoted), plots (one function per PNG) and index (write_report: every table
+and plot plus index.md).
 This package never imports `vitvs_cli.sim`.
 """
 
@@ -28,6 +28,7 @@ from .tables import (
     frame_rate_tables,
     grasp_precision_table,
     outcomes_table,
+    paired_table,
     precision_table,
     table1,
     table1_vs_paper,
@@ -46,6 +47,7 @@ __all__ = [
     "frame_rate_tables",
     "grasp_precision_table",
     "outcomes_table",
+    "paired_table",
     "precision_table",
     "group_runs",
     "paper_match",

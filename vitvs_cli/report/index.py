@@ -63,6 +63,7 @@ from .tables import (
     frame_rate_tables,
     grasp_precision_table,
     outcomes_table,
+    paired_table,
     precision_table,
     table1,
     table1_vs_paper,
@@ -175,6 +176,10 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
         body += tables("precision", title, precision_table(groups))
         title = "Outcomes: how the runs stopped, and the perturbation's wrapped share"
         body += tables("outcomes", title, outcomes_table(groups))
+        paired = paired_table(groups)
+        if paired is not None:
+            title = "Paired: run-by-run convergence of rows with the same starts"
+            body += tables("paired", title, paired)
         s = t1["summaries"]
         if with_paper:
             title = "Table I: ours beside the paper's"

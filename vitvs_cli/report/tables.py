@@ -1,5 +1,5 @@
 """Tables of `vitvs report`: Table I (and ours beside the paper's), precision, outcomes,
-frame rate.
+paired (run-by-run convergence of rows with the same starts), frame rate.
 
 Pure functions from grouped records to {"md", "csv", ...} strings; reading is in .inputs,
 the quoted numbers in .paper. Statistics: `vitvs_cli.summary.summarize` (convergence over all runs
@@ -287,6 +287,68 @@ def outcomes_table(groups: list[ServoGroup]) -> dict:
     )
     if unknown:
         note += f" {unknown} run(s) with another stop reason are in no column."
+    return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
+
+
+def _starts_key(g: ServoGroup) -> str:
+    """What makes two rows' run i the same start: the scene (the poster by its pixels, not its
+    path), the pose seed and the perturbation mode. The texture filter, the method and its
+    options may differ: those are what a paired comparison compares."""
+    scene = {k: v for k, v in (g.config.get("scene") or {}).items() if k != "poster_image"}
+    servo = g.servo
+    return json.dumps([scene, servo.get("pose_seed"), servo.get("perturb")], sort_keys=True)
+
+
+def _same_textures(a: dict, b: dict) -> bool:
+    return all(a.get(k) == b.get(k) for k in ("perturb_texture", "perturb_seed"))
+
+
+def paired_table(groups: list[ServoGroup]) -> dict | None:
+    """{"md", "csv"}: run-by-run convergence of every two rows with the same starts (the same
+    scene, pose seed and perturbation; runs paired by id, and only where both drew the same
+    texture): converged in both, in one only, in neither, with McNemar's exact test on the
+    runs where they disagree. None when no two rows share their starts."""
+    from scipy.stats import binomtest
+
+    by_starts: dict[str, list[ServoGroup]] = {}
+    for g in groups:
+        by_starts.setdefault(_starts_key(g), []).append(g)
+    md = [
+        "| row A | row B | paired runs | both | A only | B only | neither | p (McNemar) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["row_a", "row_b", "paired", "both", "a_only", "b_only", "neither", "p_mcnemar"])
+    any_pair = False
+    for rows in by_starts.values():
+        runs = [{r["run"]: r for r in g.records} for g in rows]
+        for i in range(len(rows)):
+            for j in range(i + 1, len(rows)):
+                a, b = runs[i], runs[j]
+                ids = [k for k in a.keys() & b.keys() if _same_textures(a[k], b[k])]
+                if not ids:
+                    continue
+                any_pair = True
+                ca = {k for k in ids if a[k]["converged"]}
+                cb = {k for k in ids if b[k]["converged"]}
+                n_a, n_b, both = len(ca - cb), len(cb - ca), len(ca & cb)
+                neither = len(ids) - both - n_a - n_b
+                p = binomtest(n_a, n_a + n_b, 0.5).pvalue if n_a + n_b else 1.0
+                la, lb = rows[i].label, rows[j].label
+                md.append(
+                    f"| {la} | {lb} | {len(ids)} | {both} | {n_a} | {n_b} | {neither} | {p:.2g} |"
+                )
+                w.writerow([la, lb, len(ids), both, n_a, n_b, neither, csv_num(p)])
+    if not any_pair:
+        return None
+    note = (
+        "\n\nRows with the same starts: the same scene (the poster by its pixels), pose seed "
+        "and perturbation, whatever the method, its options or the texture filter; run i of "
+        "one is paired with run i of the other where both drew the same texture. p: McNemar's "
+        "exact test (two-sided binomial on the runs only one row converges): how likely a "
+        "split at least this uneven is if the two rows converged equally often."
+    )
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
 
 
