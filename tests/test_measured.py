@@ -17,9 +17,12 @@ DIRS = sorted(p.parent for p in MEASURED.glob("*/*/config.json"))
 
 
 def _refine_row(name: str, cfg: dict) -> None:
-    """refine/<poster>_<perturbation>_<mode>[_fine]: a servo-sim row of
-    commands/refine_rows.sh (_fine: with --rotation-fine)."""
+    """refine/<poster>_<perturbation>_<mode>[_fine][_<score>]: a servo-sim row of
+    commands/refine_rows.sh (_fine: with --rotation-fine; _<score>: --rotation-score other
+    than the paper's, given after the script)."""
     poster, perturb, mode, *tag = name.split("_")
+    score = tag.pop() if tag[-1:] in (["geometric"], ["buddies"]) else "paper"
+    assert cfg["servo"]["rotation_score"] == score
     assert tag in ([], ["fine"])
     assert cfg["servo"].get("rotation_fine", False) == (tag == ["fine"])
     assert cfg["controller"]["controller"]["refine"] == mode
