@@ -209,8 +209,33 @@ def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp
     assert float(c["controller_ms"]) == pytest.approx(6.5) and float(c["refine_ms"]) == 0.0
     assert float(f["controller_ms"]) == pytest.approx(8.5) and float(f["refine_ms"]) == 2.0
     assert float(f["cost"]) == pytest.approx(8.5 / 6.5, rel=1e-5)
-    assert c["cost"] == ""  # no refinement: nothing to compare with
-    assert "| 3/4 | 2 | 2.00 / 2.00 ± 0.82 |" in t["md"] and "| 1.31x |" in t["md"]
+    assert c["cost"] == "" and c["own_cost"] == ""  # no refinement: nothing to compare with
+    assert int(f["cost_runs"]) == 4
+    # own cost: each run's controller time over it less the 2 ms refine stage, (7 + run) /
+    # (5 + run) for runs 0..3 -> median of 1.40, 1.33, 1.29, 1.25
+    own = float(np.median([(7 + k) / (5 + k) for k in range(4)]))
+    assert float(f["own_cost"]) == pytest.approx(own, rel=1e-5)
+    assert "| 3/4 | 2 | 2.00 / 2.00 ± 0.82 |" in t["md"]
+    assert f"| 1.31x (4 runs) | {own:.2f}x |" in t["md"]
+
+
+def test_precision_cost_compares_the_runs_both_rows_have(tmp_path):
+    """A coarse row of other starts (another sitting, a longer row) is not the basis: the
+    cost is over the runs both rows have."""
+    kw = {"method": "vitvs", "backbone": "dense-sift", "rotation_fine": False}
+    coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")
+    base = make_records(coarse)[2:]  # runs 2, 3 only: controller 7 and 8 ms
+    make_run_dir(tmp_path / "coarse", coarse, base)
+    recs = make_records(fine)
+    for r in recs:
+        r["time_per_iteration_ms"].update(refine=2.0)
+        r["time_per_iteration_ms"]["control_total"] += 2.0  # 7, 8, 9, 10 ms
+    make_run_dir(tmp_path / "fine", fine, recs)
+    groups, _ = groups_of(tmp_path)
+    rows = {r["label"]: r for r in csv_rows(precision_table(groups)["csv"])}
+    f = rows["vitvs [dense-sift] refine local unperturbed [authors, bilinear]"]
+    assert int(f["cost_runs"]) == 2
+    assert float(f["cost"]) == pytest.approx(9.5 / 7.5, rel=1e-5)  # not 8.5 / 7.5
 
 
 def test_outcomes_count_stops_and_convergence_by_wrapped_share(tmp_path):
@@ -939,6 +964,11 @@ def test_a_partial_row_and_a_column_with_fewer_values_are_noted(tmp_path):
     assert f"{d}: 4 of the 10 poses finished (a partial row: its figures are over these " \
         "runs only)" in notes  # fmt: skip
     assert table1([g], with_paper=False)["summaries"][g.label]["ape_cm"][0] == pytest.approx(3.5)
+    # each table file opened on its own says so too, not only index.md
+    out = tmp_path / "rep"
+    write_report([d], out, sample=0)
+    for name in ("table1.md", "precision.md", "outcomes.md"):
+        assert "a partial row" in (out / name).read_text(), name
 
 
 def test_a_report_that_fails_half_way_leaves_out_as_it_was(tmp_path, monkeypatch):

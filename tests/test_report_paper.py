@@ -182,7 +182,7 @@ def test_rows_of_different_protocols_never_share_a_line(tmp_path):
     md = t["md"].splitlines()
     head = [c.strip() for c in md[0].strip("|").split("|")]
     assert head[:7] == [
-        *("measured row", "protocol", "poster", "texture filter", "backbone", "n", "paper row")
+        *("measured row", "protocol", "poster", "texture filter", "backbone", "runs", "paper row")
     ]
     md_rows = [[c.strip() for c in line.strip("|").split("|")] for line in md[2:5]]
     assert all(len(cells) == len(head) for cells in md_rows)

@@ -553,6 +553,7 @@ def test_perturbed_run_records_name_their_texture_and_its_wrapped_share(tmp_path
         assert r["perturb_wrapped_fraction"] == out_of_range_fraction(img)
     plain = records("--protocol", "strict")
     assert all("perturb_wrapped_fraction" not in r for r in plain)
+    assert all("rolled_start_error_m" not in r for r in recs + strict + plain)  # no roll
 
 
 def _at(x: float, yaw_deg: float = 0.0) -> np.ndarray:
@@ -738,3 +739,10 @@ def test_fine_roll_rolls_the_start_by_the_fitted_residual_too(protocol):
     assert rot["angle_deg"] == 90.0 and rot["error_deg"] > 15.0 and rot["fine"]["kept"]
     assert rot["roll_deg"] == 90.0 + rot["fine"]["residual_deg"]
     assert rot["roll_error_deg"] < 4.0 and "fine roll" in r["label"]
+    # the rolled start's errors are recorded (what --protocol authors judges convergence by)
+    from vitvs_cli.geometry import pose_error
+
+    t0, r0 = pose_error(T @ roll(rot["roll_deg"]), T_goal)
+    assert r["rolled_start_error_m"] == pytest.approx(t0, abs=1e-12)
+    assert r["rolled_start_error_deg"] == pytest.approx(np.degrees(r0), abs=1e-9)
+    assert r["rolled_start_error_deg"] < r["initial_error_deg"] - 80.0  # the quarter turn

@@ -126,6 +126,10 @@ class ServoRunRecord(Record):
     of the texture's texels that the 8-bit cast wrapped (or clipped). None when unperturbed.
     refine: refine.RefineTally.to_dict() (steps per hand-over status, the first refined step,
     the last status) with --refine other than none; None (left out) without refinement.
+    rolled_start_error_m / _deg: with rotation compensation, the errors of the start after
+    its roll, before any control step; `--protocol authors` judges convergence against these
+    (the authors take the initial errors after find_and_set_best_pose), `strict` against
+    initial_error_* (the sampled pose). None (left out) without rotation compensation.
     time_per_iteration_ms: stage -> mean milliseconds per iteration (render, control_total,
     physics, recording, and the controller's stages: TIMING_KEYS and their breakdown).
     """
@@ -134,7 +138,14 @@ class ServoRunRecord(Record):
     SCHEMA_VERSION = 1
     ID = "run"
     OK = "converged"
-    OPTIONAL = ("recording_note", "perturb_texture", "perturb_wrapped_fraction", "refine")
+    OPTIONAL = (
+        "recording_note",
+        "perturb_texture",
+        "perturb_wrapped_fraction",
+        "refine",
+        "rolled_start_error_m",
+        "rolled_start_error_deg",
+    )
     READABLE = (
         "run",
         "stop_reason",
@@ -159,6 +170,8 @@ class ServoRunRecord(Record):
         "ape_deg",
         "length_ratio",
     )
+    #: measured only by some runs (no note when absent): each a finite number >= 0 or None
+    SOMETIMES = ("rolled_start_error_m", "rolled_start_error_deg")
     #: the MEASURES every run has (a start, a length): never None
     ALWAYS_MEASURED = ("iterations", "initial_error_m", "initial_error_deg")
 
@@ -184,17 +197,19 @@ class ServoRunRecord(Record):
     perturb_texture: int | None = None
     perturb_wrapped_fraction: float | None = None
     refine: dict | None = None
+    rolled_start_error_m: float | None = None
+    rolled_start_error_deg: float | None = None
 
     @classmethod
     def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
-        """Each of MEASURES a finite number >= 0 or null (ALWAYS_MEASURED never null), a
-        converged run with its end errors, stop_reason (and method, label) strings,
+        """Each of MEASURES and SOMETIMES a finite number >= 0 or null (ALWAYS_MEASURED never
+        null), a converged run with its end errors, stop_reason (and method, label) strings,
         time_per_iteration_ms an object of stage -> finite milliseconds >= 0 or null."""
 
         def bad(what: str) -> InputFileError:
             return InputFileError(path, f"line {lineno}: {what}")
 
-        for k in cls.MEASURES:
+        for k in cls.MEASURES + cls.SOMETIMES:
             v = obj.get(k)
             if v is None:
                 if k in cls.ALWAYS_MEASURED:

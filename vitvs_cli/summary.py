@@ -126,8 +126,11 @@ def precision_summary(records: list[dict]) -> dict:
     TARGET_DEG), "long_paths" (converged runs with length ratio > LONG_PATH), (median, mean,
     std) over the converged runs for end_error_mm, end_error_deg, ape_cm, length_ratio and
     iterations, "controller_ms" (median over all runs of the per-run mean controller time per
-    iteration, "control_total"), and "stages_ms": {stage: median} for CONTROLLER_STAGES
-    (0 for a stage a run does not have: no refine stage = 0 ms)}.
+    iteration, "control_total"), "stages_ms": {stage: median} for CONTROLLER_STAGES over the
+    same runs (0 for a stage a run does not have: no refine stage = 0 ms), and "own_cost"
+    (median over those runs of the controller time over it less the refine stage: what
+    refinement costs, measured within each run, so a busy machine shifts it less than a
+    comparison with another row; 1.0 for a row without refinement)}.
     """
     conv = [r for r in records if r.get("converged")]
     out: dict = {"runs": len(records), "converged": len(conv)}
@@ -142,12 +145,19 @@ def precision_summary(records: list[dict]) -> dict:
     for key in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
         out[key] = median_mean_std(r.get(key) for r in conv)
     times = [r.get("time_per_iteration_ms") or {} for r in records]
-    ctl = [t["control_total"] for t in times if t.get("control_total") is not None]
+    timed = [t for t in times if t.get("control_total") is not None]
+    ctl = [t["control_total"] for t in timed]
     out["controller_ms"] = float(np.median(ctl)) if ctl else float("nan")
     out["stages_ms"] = {
-        k: float(np.median([t.get(k, 0.0) for t in times])) if ctl else float("nan")
+        k: float(np.median([t.get(k) or 0.0 for t in timed])) if timed else float("nan")
         for k in CONTROLLER_STAGES
     }
+    own = [
+        t["control_total"] / (t["control_total"] - (t.get("refine") or 0.0))
+        for t in timed
+        if t["control_total"] - (t.get("refine") or 0.0) > 0
+    ]
+    out["own_cost"] = float(np.median(own)) if own else float("nan")
     return out
 
 
@@ -159,7 +169,7 @@ def format_table(groups: dict[str, dict]) -> str:
         return "-" if not np.isfinite(m) else f"{m:{fmt}} ± {s:{fmt}}"
 
     head = (
-        "| method | runs | converged | end error (mm) | end error (°) | APE (cm) | APE (°) "
+        "| method | runs | converged (%) | end error (mm) | end error (°) | APE (cm) | APE (°) "
         "| length ratio | iterations |\n|---|---|---|---|---|---|---|---|---|"
     )
     rows = [head]

@@ -118,6 +118,10 @@ def write_report(
 def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper, sample):
     """Every table, plot and index.md of the report into the folder `out`; (files, notes)."""
     written: list[Path] = []
+    # what reading the inputs found (partial rows, merged versions, runs counted once): every
+    # table file carries it, so a table opened on its own says it too
+    read_notes = "".join(f"\n- {n}" for n in notes)
+    read_notes = f"\n\nNotes on the inputs (as in index.md):{read_notes}" if notes else ""
 
     def text(name: str, s: str) -> None:
         with atomic_path(out / name) as tmp:
@@ -127,7 +131,7 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
     def tables(name: str, title: str, t: dict, level: str = "##", note: str = "") -> list[str]:
         """Write out/name.md (titled) and out/name.csv from t ({"md", "csv"}); their
         index.md section."""
-        text(f"{name}.md", f"# {title}\n\n" + t["md"])
+        text(f"{name}.md", f"# {title}\n\n" + t["md"] + read_notes)
         text(f"{name}.csv", t["csv"])
         files = f"Files: [{name}.md]({name}.md), [{name}.csv]({name}.csv).{note}\n"
         return [f"{level} {title}\n", t["md"], "", files]
@@ -161,7 +165,7 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
     if groups:
         t1 = table1(groups, with_paper)
         head = "# Table I: planar-poster servoing benchmark\n\n"
-        text("table1.md", head + t1["md"])
+        text("table1.md", head + t1["md"] + read_notes)
         text("table1.csv", t1["csv"])
         text("table1.tex", t1["tex"])
         body += [

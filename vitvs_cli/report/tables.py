@@ -74,9 +74,9 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     quoted = PAPER_TABLE1 if with_paper else ()
     md = format_table(md_rows)
     md += (
-        "\n\nruns: all runs of the row (n = the converged ones). Converged: final translation "
-        "and rotation errors below 10% of the initial ones. End error, APE, length ratio and "
-        "iterations: mean ± std (population) over the n converged runs. " + ruler_note(groups)
+        "\n\nruns: all runs of the row (n = the converged ones). Converged: " + VERDICT_NOTE + ". "
+        "End error, APE, length ratio and iterations: mean ± std (population) over the n "
+        "converged runs. " + ruler_note(groups)
     )
     if quoted:
         md += "\n\nThe paper's Table I (quoted):\n\n" + quoted_table1_md() + "\n\n" + PAPER_NOTE
@@ -147,6 +147,16 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     return {"md": md, "csv": buf.getvalue(), "tex": "\n".join(tex) + "\n", "summaries": summaries}
 
 
+#: What "converged" means in every table: the protocol's verdict, stored in each run line.
+VERDICT_NOTE = (
+    "the protocol's verdict: translation and rotation error each below 10% of the initial "
+    "ones; under --protocol authors only at the velocity-trend stop or the cap, and the "
+    "initial errors are those of the start after rotation compensation (the run line's "
+    "rolled_start_error_*, where written), under strict at any stop against the sampled "
+    "pose (initial_error_*)"
+)
+
+
 def _coarse_key(g: ServoGroup) -> str | None:
     """The row key of the same configuration without refinement; None for a row without."""
     servo = g.config["servo"]
@@ -166,25 +176,30 @@ def _mms(v: tuple[float, float, float], digits: int) -> str:
 def precision_table(groups: list[ServoGroup]) -> dict:
     """{"md", "csv"}: medians beside means, the runs within the precision target and the
     controller's time per stage; "cost" is a refined row's controller time over that of the
-    same configuration with --refine none, where that row is among the inputs."""
+    same configuration with --refine none, where that row is among the inputs, over the runs
+    both rows have (same pose seed and run number); "own cost" the refined runs' controller
+    time over it less the refine stage (precision_summary)."""
     sums = {g.key: precision_summary(g.records) for g in groups}
+    by_key = {g.key: g for g in groups}
     stage_cols = " | ".join(f"{k} ms" for k in CONTROLLER_STAGES)
     md = [
         f"| row | converged | in target | end error mm | end error ° | APE cm | length ratio | "
-        f"> {LONG_PATH:g} | controller ms | {stage_cols} | cost |",
-        "|---" * (10 + len(CONTROLLER_STAGES)) + "|",
+        f"> {LONG_PATH:g} | controller ms | {stage_cols} | cost | own cost |",
+        "|---" * (11 + len(CONTROLLER_STAGES)) + "|",
     ]
     header = ["label", "runs", "converged", "in_target", "long_paths"]
     for k in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
         header += [f"{k}_median", f"{k}_mean", f"{k}_std"]
-    header += ["controller_ms"] + [f"{k}_ms" for k in CONTROLLER_STAGES] + ["cost"]
+    header += ["controller_ms"] + [f"{k}_ms" for k in CONTROLLER_STAGES]
+    header += ["cost", "cost_runs", "own_cost"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     for g in groups:
         p = sums[g.key]
-        base = sums.get(_coarse_key(g) or "")
-        cost = p["controller_ms"] / base["controller_ms"] if base else float("nan")
+        base = by_key.get(_coarse_key(g) or "")
+        cost, shared = _shared_cost(g, base) if base is not None else (float("nan"), 0)
+        own = p["own_cost"] if _coarse_key(g) is not None else float("nan")
         ctl = p["controller_ms"]
         stages = " | ".join(
             "-" if not np.isfinite(p["stages_ms"][k]) else f"{p['stages_ms'][k]:.1f}"
@@ -195,23 +210,47 @@ def precision_table(groups: list[ServoGroup]) -> dict:
             f"{_mms(p['end_error_mm'], 2)} | {_mms(p['end_error_deg'], 3)} | "
             f"{_mms(p['ape_cm'], 1)} | {_mms(p['length_ratio'], 2)} | {p['long_paths']} | "
             f"{'-' if not np.isfinite(ctl) else f'{ctl:.1f}'} | {stages} | "
-            f"{'-' if not np.isfinite(cost) else f'{cost:.2f}x'} |"
+            f"{'-' if not np.isfinite(cost) else f'{cost:.2f}x ({shared} runs)'} | "
+            f"{'-' if not np.isfinite(own) else f'{own:.2f}x'} |"
         )
         row = [g.label, p["runs"], p["converged"], p["in_target"], p["long_paths"]]
         for k in ("end_error_mm", "end_error_deg", "ape_cm", "length_ratio", "iterations"):
             row += [csv_num(v) for v in p[k]]
         row += [csv_num(ctl)] + [csv_num(p["stages_ms"][k]) for k in CONTROLLER_STAGES]
-        w.writerow(row + [csv_num(cost)])
+        w.writerow(row + [csv_num(cost), shared, csv_num(own)])
     note = (
         f"\n\nin target: converged runs that end within {TARGET_MM:g} mm and {TARGET_DEG:g}°. "
         "End error, APE and length ratio: median / mean ± std (population) over the converged "
         f"runs; > {LONG_PATH:g}: converged runs with a longer length ratio. Controller and "
         "stages: median over all runs of each run's mean time per iteration (a stage a run "
         "does not have counts 0). cost: the controller time over that of the same "
-        "configuration with --refine none, where that row is among the inputs (timings from "
-        "the machines the runs ran on)."
+        "configuration with --refine none, where that row is among the inputs, medians over "
+        "the runs both rows have (timings from the machines and sittings the runs ran in, "
+        "so a busy machine moves it either way); own cost: each refined run's controller "
+        "time over it less the refine stage, median over the runs (measured within each run)."
     )
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
+
+
+def _shared_cost(g: ServoGroup, base: ServoGroup) -> tuple[float, int]:
+    """Median controller time of g's runs over that of base's, on the runs both have."""
+
+    def ctl(rs: list[dict]) -> dict:
+        out = {}
+        for r in rs:
+            v = (r.get("time_per_iteration_ms") or {}).get("control_total")
+            if v is not None:
+                out[json.dumps(r.get("_seed")), r["run"]] = v
+        return out
+
+    a, b = ctl(g.records), ctl(base.records)
+    shared = sorted(a.keys() & b.keys())
+    if not shared:
+        return float("nan"), 0
+    den = float(np.median([b[k] for k in shared]))
+    return (float(np.median([a[k] for k in shared])) / den if den > 0 else float("nan")), len(
+        shared
+    )
 
 
 #: Lower edges of the wrapped-share bins of `outcomes_table` (the share of a perturbed
@@ -281,7 +320,7 @@ def outcomes_table(groups: list[ServoGroup]) -> dict:
         "\n\nStop reasons: diverged (the protocol's divergence abort), settled (the velocity-"
         "trend stop of `--protocol authors`, the settle rule of `strict`), max_iterations (the "
         "cap), lost (too few pairs for too long); (n conv.): those of them that converged "
-        "(errors reduced by more than 90%). Wrapped: the share of the perturbed texture's "
+        "(" + VERDICT_NOTE + "). Wrapped: the share of the perturbed texture's "
         "texels that the 8-bit cast wrapped (`--perturb authors`) or clipped (`clipped`), per "
         "run; the bins give converged/runs; '-': unperturbed, or records without the share."
     )
@@ -606,7 +645,7 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
         row, why = paper_match(g.servo)
         lines.append((g, row, why))
     facts = ("protocol", "poster", "texture_filter", "backbone", "n")
-    head = ["measured row", "protocol", "poster", "texture filter", "backbone", "n", "paper row"]
+    head = ["measured row", "protocol", "poster", "texture filter", "backbone", "runs", "paper row"]
     head += [
         f"{h} ({u}) ours / paper / diff" if u else f"{h} ours / paper / diff" for _, h, u in COLUMNS
     ]
@@ -652,9 +691,10 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
         )
     note = (
         "One line per measured row, with the protocol, poster, texture filter, backbone and "
-        "number of runs it was measured with; the paper row is the one with the same method, "
-        "perturbation (any of our perturbation modes against the paper's perturbed row) and "
-        "rotation compensation, for ViT-VS with the paper's backbone (DINOv2 ViT-S/14). diff = "
+        "number of runs it was measured with (runs: all of them, converged or not); the paper "
+        "row is the one with the same method, perturbation (any of our perturbation modes "
+        "against the paper's perturbed row) and rotation compensation, for ViT-VS with the "
+        "paper's backbone (DINOv2 ViT-S/14). diff = "
         "ours - paper (means), '-' where either side is unknown. Ours: convergence over all runs, "
         "the rest mean ± std over the converged runs. Fields the logs do not record show as "
         "'-'. " + PAPER_NOTE

@@ -296,6 +296,7 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     # authors: the initial errors of the stop rules are those of the (rolled) start, as the
     # authors take them after find_and_set_best_pose; strict: those of the sampled pose
     monitor = StopMonitor(sr, *pose_error(T if authors else T_start, T_goal))
+    rolled = pose_error(T, T_goal) if rotation else None  # recorded: the authors' verdict uses it
     poses, twists, errs, npairs = [T_start, T] if rotation else [T_start], [], [], []
     tally = RefineTally() if cfg.controller.refine_mode != "none" else None
     decision = None
@@ -366,6 +367,8 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         },
         rotation_compensation_ms=1000.0 * rotation_s,
         refine=None if tally is None else tally.to_dict(),
+        rolled_start_error_m=None if rolled is None else float(rolled[0]),
+        rolled_start_error_deg=None if rolled is None else float(np.degrees(rolled[1])),
     )
     arrays = {
         "poses": poses,
