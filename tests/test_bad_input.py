@@ -10,6 +10,7 @@ Every case fails before any heavy work (no servoing, no grasping).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import struct
 import zlib
@@ -145,6 +146,22 @@ def broken(tmp_path_factory, pair):
     _write_records(b / "norun", [{k: v for k, v in rec.items() if k != "run"}])
     _write_records(b / "noconv", [{k: v for k, v in rec.items() if k != "converged"}])
     (b / "emptydir").mkdir()
+    os.mkfifo(b / "fifo.png")  # would block a reader forever
+    trial = {"trial": 0, "category": "mug", "instance": "mug", "backbone": "dense-sift"}
+    trial.update(success=True, failure_reason=None)
+    for name, extra in (
+        ("trial_success_str", {"success": "false"}),
+        ("trial_negative", {"end_error_mm": -3.0}),
+        ("trial_nan_tcp", {"grasp": {"tcp_error_mm": float("nan")}}),
+    ):
+        (b / name).mkdir()
+        (b / name / "trials.jsonl").write_text(json.dumps({**trial, **extra}) + "\n")
+    timing = {"method": "vitvs", "backbone": "dense-sift", "input_size": 308, "beta": 1}
+    timing["machine"] = "test"
+    (b / "timing_nan").mkdir()
+    (b / "timing_nan" / "frame_rate.jsonl").write_text(
+        json.dumps({**timing, "control_loop_ms": {"median": float("nan")}}) + "\n"
+    )
     return b
 
 
@@ -387,6 +404,38 @@ CASES = [
     ("report-no-config", ["report", "{b}/noconfig", "-o", "{w}/rep"], 2, "config.json"),
     ("report-out-file", ["report", "{b}/runs_ok", "-o", "{b}/d.png"], 2, "d.png"),
     ("report-trajectories", ["report", "{b}/runs_ok", "--trajectories", "-1"], 2, "-1"),
+    (
+        "report-trial-success-string",
+        ["report", "{b}/trial_success_str", "-o", "{w}/r"],
+        2,
+        "'success' must be true or false",
+    ),
+    (
+        "report-trial-negative",
+        ["report", "{b}/trial_negative", "-o", "{w}/r"],
+        2,
+        "end_error_mm must be a finite number >= 0",
+    ),
+    (
+        "report-trial-nan-tcp",
+        ["report", "{b}/trial_nan_tcp", "-o", "{w}/r"],
+        2,
+        "grasp.tcp_error_mm must be a finite number >= 0",
+    ),
+    (
+        "report-timing-nan",
+        ["report", "{b}/timing_nan", "-o", "{w}/r"],
+        2,
+        "control_loop_ms.median must be a finite number > 0",
+    ),
+    # an empty value (`-o "$OUT"` with OUT unset) would mean the current directory
+    ("report-out-empty", ["report", "{b}/runs_ok", "-o", ""], 2, "-o has an empty value"),
+    ("servo-out-empty", [*PBVS, "--out="], 2, "--out has an empty value"),
+    ("match-empty-image", ["match", *SIFT, "", "{b}/d.png"], 2, "an empty argument after"),
+    ("match-fifo", ["match", *SIFT, "{b}/fifo.png", "{b}/d.png"], 2, "not a regular file"),
+    # a gain or dt that overflows the motion: one line, not numpy's SVD error
+    ("servo-gain-overflow", [*PBVS, "--gain", "1e308", "-o", "{w}/s"], 2, "non-finite camera"),
+    ("servo-dt-overflow", [*PBVS, "--dt", "1e308", "-o", "{w}/s"], 2, "lower the gain or dt"),
 ]
 
 

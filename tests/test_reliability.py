@@ -457,6 +457,30 @@ def test_images_are_read_upright_as_their_exif_says_rgb_without_alpha(tmp_path):
     np.testing.assert_array_equal(read_image(tmp_path / "c16.png"), a)
 
 
+def test_a_mask_with_alpha_is_read_by_its_alpha_where_it_is_not_opaque(tmp_path):
+    """A cut-out mask (transparent background) marks its foreground by alpha, whatever its
+    colour; an opaque RGBA mask is read by its colour, as a plain RGB one."""
+    from PIL import Image
+
+    from vitvs_cli.io import read_mask
+
+    fg = np.zeros((40, 60), bool)
+    fg[10:30, 20:50] = True
+    cut = np.zeros((40, 60, 4), np.uint8)
+    cut[..., :3] = 255  # white everywhere: only the alpha tells the region
+    cut[..., 3] = np.where(fg, 255, 0)
+    Image.fromarray(cut).save(tmp_path / "cut.png")
+    np.testing.assert_array_equal(read_mask(tmp_path / "cut.png"), fg)
+    opaque = np.zeros((40, 60, 4), np.uint8)
+    opaque[..., 3] = 255
+    opaque[fg, :3] = 255
+    Image.fromarray(opaque).save(tmp_path / "opaque.png")
+    np.testing.assert_array_equal(read_mask(tmp_path / "opaque.png"), fg)
+    grey_alpha = np.dstack([np.full((40, 60), 128, np.uint8), cut[..., 3]])
+    Image.fromarray(grey_alpha, mode="LA").save(tmp_path / "la.png")
+    np.testing.assert_array_equal(read_mask(tmp_path / "la.png"), fg)
+
+
 # 8. a failed run leaves no config.json -------------------------------------------------------
 def test_8_a_batch_that_fails_before_its_first_item_leaves_nothing(tmp_path):
     out = tmp_path / "r"

@@ -997,6 +997,24 @@ def test_a_report_that_fails_half_way_leaves_out_as_it_was(tmp_path, monkeypatch
     assert res.written[0] == out / "index.md" and all(p.parent == out for p in res.written)
 
 
+def test_a_new_report_into_the_same_out_leaves_none_of_the_old_ones_files(tmp_path):
+    """Two rows with the same starts give paired.md; a report of one row into the same
+    folder must not leave it there (index.md would not say where it came from). A file that
+    is not the report's own stays."""
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    a = make_run_dir(tmp_path / "a", orb, make_records(orb), traj=False)
+    b = make_run_dir(tmp_path / "b", akaze, make_records(akaze), traj=False)
+    out = tmp_path / "rep"
+    write_report([a, b], out, sample=0)
+    assert (out / "paired.md").is_file() and (out / "paired.csv").is_file()
+    (out / "notes.txt").write_text("mine")
+    res = write_report([a], out, sample=0)
+    assert not (out / "paired.md").exists() and not (out / "paired.csv").exists()
+    assert (out / "notes.txt").read_text() == "mine"
+    left = {f.name for f in out.iterdir()} - {"notes.txt"}
+    assert left == {f.name for f in res.written}
+
+
 def test_wilson_interval_known_values():
     from vitvs_cli.summary import wilson_interval
 

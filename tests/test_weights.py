@@ -157,8 +157,10 @@ def test_another_models_file_gives_a_few_names_then_counts(pth):
 @pytest.mark.parametrize(
     ("content", "problem"),
     [
-        (b"this is not a checkpoint", "cannot be read as a weights file"),
-        (b"", "cannot be read as a weights file"),
+        (b"this is not a checkpoint", "is not a weights file"),
+        (b"", "is not a weights file"),
+        (b"\x89PNG\r\n\x1a\n" + bytes(64), "is not a weights file"),  # an image, say
+        (b"PK\x03\x04" + bytes(64), "cannot be read as a weights file"),  # a broken zip
     ],
 )
 def test_garbage_file_is_a_weights_file_error(tmp_path, content, problem):
@@ -167,6 +169,13 @@ def test_garbage_file_is_a_weights_file_error(tmp_path, content, problem):
     with pytest.raises(WeightsFileError, match=problem) as excinfo:
         W.read_weights(path, VITS, expected_shapes(VITS))
     assert str(path) in error_of(excinfo)
+
+
+def test_the_legacy_torch_format_still_reads(tmp_path):
+    """torch.save before the zip format (a bare pickle): its first byte passes the check."""
+    path = tmp_path / "old.pth"
+    torch.save({"w": torch.zeros(2)}, path, _use_new_zipfile_serialization=False)
+    assert set(W._read_tensor_file(path)) == {"w"}
 
 
 def test_a_pickle_that_is_not_a_state_dict(tmp_path):

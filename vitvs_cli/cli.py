@@ -1030,8 +1030,25 @@ def _invoke(argv: list[str] | None) -> None:
     that main() sees every exception itself."""
     cmd = typer.main.get_command(app)
     args = sys.argv[1:] if argv is None else list(argv)
+    _refuse_empty_arguments(args)
     with cmd.make_context("vitvs", args) as ctx:
         cmd.invoke(ctx)
+
+
+def _refuse_empty_arguments(args: list[str]) -> None:
+    """An empty argument is a mistake (`-o "$OUT"` with OUT unset): as a path it would mean the
+    current directory, so `servo-sim -o ""` or `report -o ""` would write there. No option of
+    vitvs takes an empty value."""
+    for i, a in enumerate(args):
+        if a == "":
+            after = i > 0 and args[i - 1].startswith("-")
+            where = f"{args[i - 1]} has an empty value" if after else "an empty argument"
+            where += "" if after or i == 0 else f" after {args[i - 1]}"
+        elif a.startswith("--") and a.endswith("=") and a.count("=") == 1:
+            where = f"{a[:-1]} has an empty value"
+        else:
+            continue
+        raise VitvsUsageError(f"{where}; an unset shell variable?")
 
 
 class Terminated(KeyboardInterrupt):

@@ -35,6 +35,8 @@ def _check_exists(path: Path) -> None:
         raise InputFileError(path, "file not found")
     if path.is_dir():
         raise InputFileError(path, "is a directory, expected a file")
+    if not path.is_file():  # a named pipe or a device would block or stream forever
+        raise InputFileError(path, "is not a regular file")
 
 
 def check_rgb(image: np.ndarray, name: str = "image", grey_ok: bool = False) -> np.ndarray:
@@ -341,11 +343,18 @@ def _check_depth_unit(path: Path, d: np.ndarray, integer: bool) -> None:
 
 
 def read_mask(path: str | Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
-    """(H, W) bool; non-zero pixels are foreground. An empty mask is an error."""
+    """(H, W) bool; non-zero pixels are foreground. An empty mask is an error. A mask with an
+    alpha channel that is not opaque everywhere (a cut-out exported by an image editor) is
+    read by its alpha; an opaque one, like any colour mask, by its colour channels."""
     path = Path(path)
     _check_exists(path)
     m = _imread(path, "a mask image")
-    if m.ndim == 3:
+    if m.ndim == 3 and m.shape[2] in (2, 4):  # grey + alpha, colour + alpha
+        alpha, colour = m[..., -1], m[..., :-1]
+        full = np.iinfo(alpha.dtype).max if alpha.dtype.kind in "ui" else 1.0
+        opaque = alpha.min() >= full
+        m = colour.max(axis=2) if opaque else alpha
+    elif m.ndim == 3:
         m = m.max(axis=2)
     m = m > 0
     if expected_size is not None and m.shape != tuple(expected_size):
@@ -527,7 +536,8 @@ def read_jsonl(path: Path, notes: list[str]) -> list[tuple[int, dict]]:
             raise InputFileError(
                 path,
                 f"line {i} is not valid JSON (only a partial last line is skipped); "
-                "remove that line or start again with --overwrite",
+                "remove that line (servo-sim and grasp-sim: or start the directory again "
+                "with --overwrite)",
             ) from None
         if not isinstance(obj, dict):
             raise InputFileError(

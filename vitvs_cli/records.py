@@ -224,16 +224,21 @@ class ServoRunRecord(Record):
         for k in ("stop_reason", "method", "label"):
             if k in obj and not isinstance(obj[k], str):
                 raise bad(f"{k} must be a string, got {obj[k]!r}")
-        t = obj.get("time_per_iteration_ms")
-        if t is None:
-            return
-        if not isinstance(t, dict):
-            raise bad(f"time_per_iteration_ms must be an object, got {t!r}")
-        for stage, v in t.items():
-            if v is not None and not _finite_nonnegative(v):
-                raise bad(
-                    f"time_per_iteration_ms.{stage} must be a finite number >= 0 or null, got {v!r}"
-                )
+        _check_stage_times(obj, bad)
+
+
+def _check_stage_times(obj: dict, bad) -> None:
+    """time_per_iteration_ms, where present: an object of stage -> finite ms >= 0 or null."""
+    t = obj.get("time_per_iteration_ms")
+    if t is None:
+        return
+    if not isinstance(t, dict):
+        raise bad(f"time_per_iteration_ms must be an object, got {t!r}")
+    for stage, v in t.items():
+        if v is not None and not _finite_nonnegative(v):
+            raise bad(
+                f"time_per_iteration_ms.{stage} must be a finite number >= 0 or null, got {v!r}"
+            )
 
 
 def _finite_nonnegative(v) -> bool:
@@ -293,6 +298,37 @@ class GraspTrialRecord(Record):
     time_per_iteration_ms: dict
     recording_note: str | None = None
     refine: dict | None = None
+
+    #: the measured quantities a reader uses: each a finite number >= 0, or null / absent
+    MEASURES = (
+        "iterations",
+        "initial_error_m",
+        "initial_error_deg",
+        "end_error_mm",
+        "end_error_deg",
+        "sim_time_s",
+        "wall_time_s",
+    )
+    #: the same inside "grasp"
+    GRASP_MEASURES = ("tcp_error_mm", "tilt_deg")
+
+    @classmethod
+    def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
+        """Each of MEASURES (and GRASP_MEASURES in "grasp") a finite number >= 0 or null,
+        "grasp" an object, the stage times as ServoRunRecord's; older lines may lack any."""
+
+        def bad(what: str) -> InputFileError:
+            return InputFileError(path, f"line {lineno}: {what}")
+
+        grasp = obj.get("grasp")
+        if grasp is not None and not isinstance(grasp, dict):
+            raise bad(f"grasp must be an object, got {grasp!r}")
+        values = [(k, obj.get(k)) for k in cls.MEASURES]
+        values += [(f"grasp.{k}", (grasp or {}).get(k)) for k in cls.GRASP_MEASURES]
+        for k, v in values:
+            if v is not None and not _finite_nonnegative(v):
+                raise bad(f"{k} must be a finite number >= 0 or null, got {v!r}")
+        _check_stage_times(obj, bad)
 
     @classmethod
     def task_of(cls, obj: dict) -> str:

@@ -168,8 +168,8 @@ class ViTVS:
             found = f"{n} of its {g[1]}x{g[0]} patches have texture{where}"
         if n < MIN_POINTS:
             raise NotEnoughFeaturesError(
-                f"desired image: {found} (too little texture, or a blank image?); the control "
-                f"law needs at least {MIN_POINTS}"
+                f"desired image: {found} (too little texture, or a blank image?); servoing "
+                f"and rotation scoring need at least {MIN_POINTS}"
             )
 
     def describe_config(self) -> dict:

@@ -193,6 +193,19 @@ def read_weights(
 
 def _read_tensor_file(path: Path) -> dict[str, torch.Tensor]:
     """Load a state dict from .safetensors or a torch pickle (weights only), on the CPU."""
+    if path.suffix != ".safetensors":
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4)
+        except OSError as e:
+            raise WeightsFileError(path, f"cannot read ({e.strerror or e})") from None
+        # torch.save writes a zip archive (PK..), older versions a pickle (protocol 2+: 0x80)
+        if not (head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"):
+            raise WeightsFileError(
+                path,
+                "is not a weights file (neither a torch checkpoint, a zip archive or pickle, "
+                "nor .safetensors)",
+            )
     try:
         if path.suffix == ".safetensors":
             from safetensors.torch import load_file

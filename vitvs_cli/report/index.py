@@ -108,11 +108,29 @@ def write_report(
             stage, run_dirs, groups, trials, timings, found, notes, with_paper, sample
         )
         out.mkdir(exist_ok=True)
+        stale = _previous_report_files(out) - {f.name for f in written}
         for f in written:
             os.replace(f, out / f.name)
+        for name in sorted(stale):  # the previous report's own files that this one lacks
+            (out / name).unlink(missing_ok=True)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return ReportResult(out, [out / f.name for f in written], notes)
+
+
+def _previous_report_files(out: Path) -> set[str]:
+    """The files a previous `report` wrote into `out`: those its index.md links to (a plain
+    file name inside `out`), so a new report there leaves none of them beside its own (an old
+    paired.md, a trajectory plot of a row no longer among the inputs). Other files stay."""
+    index = out / "index.md"
+    try:
+        text = index.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return set()
+    if not text.startswith("# vitvs report"):
+        return set()
+    names = set(re.findall(r"\]\(([^()/\\\s]+)\)", text))
+    return {n for n in names if (out / n).is_file() and n != "index.md"}
 
 
 def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper, sample):

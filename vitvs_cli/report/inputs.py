@@ -503,7 +503,7 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
         cfg, seed = _trials_config(f)
         key = None if cfg is None else json.dumps(cfg, sort_keys=True, default=str)
         for i, rec in read_jsonl(f, notes):
-            GraspTrialRecord.require_readable(f, i, rec)
+            GraspTrialRecord.check_line(f, i, rec)  # the id sorts, the flag counts
             task = GraspTrialRecord.task_of(rec)  # an older "box_lifting" is "box"
             backbone = str(rec["backbone"])
             ident = (key, json.dumps(seed), backbone, task, str(rec["category"]))
@@ -540,8 +540,13 @@ def read_timings(files: list[Path], notes: list[str]) -> list[dict]:
         for i, rec in read_jsonl(f, notes):
             _require(f, i, rec, TIMING_FIELDS, "frame-rate record")
             loop = rec["control_loop_ms"]
-            if not isinstance(loop, dict) or not isinstance(loop.get("median"), int | float):
+            med = loop.get("median") if isinstance(loop, dict) else None
+            if isinstance(med, bool) or not isinstance(med, int | float):
                 raise InputFileError(f, f"line {i}: control_loop_ms must hold a numeric median")
+            if not (math.isfinite(med) and med > 0):
+                raise InputFileError(
+                    f, f"line {i}: control_loop_ms.median must be a finite number > 0, got {med!r}"
+                )
             key = json.dumps(
                 [_machine(rec)]
                 + [rec.get(k) for k in ("method", "backbone", "input_size", "beta")]

@@ -304,7 +304,10 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         t0 = time.perf_counter()
         obs, frame = world.observe(renderer, T)
         t1 = time.perf_counter()
-        step = ctrl.step(obs)
+        with np.errstate(over="ignore", invalid="ignore"):  # checked right below
+            step = ctrl.step(obs)
+        if not np.all(np.isfinite(step.twist)):  # gain too large: the twist overflowed
+            raise _non_finite(run_id, it, cfg)
         if tally is not None:
             tally.add(step.refine_status)
         ok = usable(step, sr.min_pairs)
@@ -319,7 +322,10 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         if v is None:  # nothing to apply (authors: the first step failed): stop "lost"
             decision = monitor.update(it + 1, None, False, *pose_error(T, T_goal))
             break
-        T = apply_camera_twist(T, v, cfg.dt)
+        with np.errstate(over="ignore", invalid="ignore"):  # checked right below
+            T = apply_camera_twist(T, v, cfg.dt)
+        if not np.all(np.isfinite(T)):  # dt too large: the motion overflowed
+            raise _non_finite(run_id, it, cfg)
         decision = monitor.update(it + 1, v, ok, *pose_error(T, T_goal))
         t4 = time.perf_counter()
         timing["render"] += t1 - t0
@@ -379,6 +385,13 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
         "T_world_goal": T_goal,
     }
     return ItemResult(record, arrays)
+
+
+def _non_finite(run_id: int, it: int, cfg: ServoConfig) -> ConfigError:
+    return ConfigError(
+        f"run {run_id}, iteration {it + 1}: the control law gave a non-finite camera motion "
+        f"(gain {cfg.control_gain:g}, dt {cfg.dt:g}): lower the gain or dt"
+    )
 
 
 def start_poses(cfg: ServoConfig, n: int) -> np.ndarray:
