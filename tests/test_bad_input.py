@@ -146,7 +146,14 @@ def broken(tmp_path_factory, pair):
     _write_records(b / "norun", [{k: v for k, v in rec.items() if k != "run"}])
     _write_records(b / "noconv", [{k: v for k, v in rec.items() if k != "converged"}])
     (b / "emptydir").mkdir()
+    shutil.copytree(base, b / "graspdir")  # as if grasp-sim had written it
+    cfg = json.loads((base / "config.json").read_text())
+    cfg["records"] = {"kind": "grasp-sim trial", "version": 1}
+    (b / "graspdir" / "config.json").write_text(json.dumps(cfg))
     os.mkfifo(b / "fifo.png")  # would block a reader forever
+    corner = np.zeros((240, 320), np.uint8)
+    corner[:3, :3] = 255  # a foreground smaller than one patch
+    write_image(b / "corner_mask.png", corner)
     trial = {"trial": 0, "category": "mug", "instance": "mug", "backbone": "dense-sift"}
     trial.update(success=True, failure_reason=None)
     for name, extra in (
@@ -267,6 +274,38 @@ CASES = [
     ("rotate-angles-0", ["rotate", *SIFT, "--angles", "0"], 2, "angles"),
     # one angle has no rival: nothing to choose, no margin to print
     ("rotate-angles-1", ["rotate", *SIFT, "--angles", "1"], 2, "at least 2 (one angle"),
+    # a library message that opens with prose names the flag it is about
+    (
+        "rotate-angles-flag",
+        ["rotate", *SIFT, "--angles", "1", "-o", "{w}/r.json"],
+        2,
+        "--angles: number of rotation angles",
+    ),
+    (
+        "rotate-margin-flag",
+        ["rotate", *SIFT, "--rotation-margin", "2", "-o", "{w}/r.json"],
+        2,
+        "--rotation-margin: rotation margin",
+    ),
+    (
+        "match-stride-flag",
+        ["match", *SIFT, "--stride", "5", "-o", "{w}/m.npz"],
+        2,
+        "--stride: unsupported patch stride 5",
+    ),
+    (
+        "match-beta-flag",
+        ["match", *SIFT, "--beta", "9", "-o", "{w}/m.npz"],
+        2,
+        "--beta: binning hierarchy beta",
+    ),
+    (
+        "servo-recheck-window-flag",
+        ["servo-sim", *SIFT, "--rotation-recheck-window", "0", "--poses", "1", "-o", "{w}/s"],
+        2,
+        "--rotation-recheck-window: rotation re-check: window",
+    ),
+    ("grasp-trials-0", ["grasp-sim", *SIFT, "--trials", "0", "-o", "{w}/g"], 2, "--trials 0"),
     ("rotate-seed", ["rotate", *SIFT, "--seed", "-1"], 2, "seed"),
     ("rotate-cut-jpeg", ["rotate", *SIFT, "{b}/cut.jpg", "{b}/d.png"], 2, "truncated JPEG"),
     ("rotate-out-suffix", ["rotate", *SIFT, "-o", "{w}/r.txt"], 2, "r.txt"),
@@ -320,6 +359,12 @@ CASES = [
     ("servo-no-run", [*PBVS, "-o", "{b}/norun"], 2, "record (missing run)"),
     ("servo-no-converged", [*PBVS, "-o", "{b}/noconv"], 2, "record (missing converged)"),
     ("servo-other-config", [*PBVS, "--gain", "0.5", "-o", "{b}/runs_ok"], 2, "another"),
+    (
+        "servo-into-grasp-dir",
+        [*PBVS, "-o", "{b}/graspdir"],
+        2,
+        "a directory of grasp-sim trials, not of servo-sim runs",
+    ),
     ("servo-out-under-file", [*PBVS, "-o", "{b}/file/s"], 2, "file/s"),
     (
         "servo-refine-option",
@@ -432,6 +477,21 @@ CASES = [
     ("report-out-empty", ["report", "{b}/runs_ok", "-o", ""], 2, "-o has an empty value"),
     ("servo-out-empty", [*PBVS, "--out="], 2, "--out has an empty value"),
     ("match-empty-image", ["match", *SIFT, "", "{b}/d.png"], 2, "an empty argument after"),
+    (
+        "match-mask-no-patch",
+        [
+            "match",
+            *SIFT,
+            "{b}/d.png",
+            "{b}/d.png",
+            "--desired-mask",
+            "{b}/corner_mask.png",
+            "-o",
+            "{w}/m.npz",
+        ],
+        2,
+        "corner_mask.png: desired mask covers no patch",
+    ),
     ("match-fifo", ["match", *SIFT, "{b}/fifo.png", "{b}/d.png"], 2, "not a regular file"),
     # a gain or dt that overflows the motion: one line, not numpy's SVD error
     ("servo-gain-overflow", [*PBVS, "--gain", "1e308", "-o", "{w}/s"], 2, "non-finite camera"),

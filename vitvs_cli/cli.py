@@ -22,7 +22,14 @@ import typer
 
 from . import __version__
 from .config import GraspConfig, ServoConfig, ViTVSConfig
-from .errors import ConfigError, VitvsError, VitvsUsageError, VitvsWarning
+from .errors import (
+    ConfigError,
+    InputFileError,
+    ShapeError,
+    VitvsError,
+    VitvsUsageError,
+    VitvsWarning,
+)
 from .io import write_all as _write_all
 
 # Defaults come from the configuration dataclasses (class attributes hold the defaults).
@@ -143,9 +150,12 @@ def _load_pair(desired: Path | None, current: Path | None):
     return read_image(desired), read_image(current), None, f"{desired} -> {current}"
 
 
-def _controller(desired: Path | None, d_img, cam, cfg, dm, require_features: bool = True):
+def _controller(
+    desired: Path | None, d_img, cam, cfg, dm, require_features: bool = True, mask_file=None
+):
     """The ViTVS controller of `match` and `rotate`; a desired image without features to
-    match on is named by its file (`match` lets it through: it reports 0 pairs)."""
+    match on is named by its file (`match` lets it through: it reports 0 pairs), a desired
+    mask that covers no patch by the mask's file."""
     from .controllers import ViTVS
     from .errors import NotEnoughFeaturesError
 
@@ -155,6 +165,10 @@ def _controller(desired: Path | None, d_img, cam, cfg, dm, require_features: boo
         if desired is None:
             raise
         raise NotEnoughFeaturesError(f"{desired}: {e}") from None
+    except ShapeError as e:
+        if mask_file is None or not str(e).startswith("desired mask"):
+            raise
+        raise InputFileError(mask_file, str(e)) from None
 
 
 def _read_masks(desired_mask, current_mask, d_size, c_size):
@@ -248,7 +262,27 @@ def _named_as_flags(ctx: typer.Context):
                 ):  # "control.gain: must" -> "--gain: must", "num_pairs must" -> "--pairs must"
                     flag = (head.group("rules") or "") + flag + (":" if head.group("key") else "")
                     raise type(e)(flag + msg[head.end() :]) from None
+        for prefix, name in _PROSE_HEADS:  # "binning hierarchy beta must ..." -> "--beta: ..."
+            if msg.startswith(prefix):
+                for p in ctx.command.params:
+                    source = ctx.get_parameter_source(p.name)
+                    if p.name == name and getattr(source, "name", None) == "COMMANDLINE":
+                        flag = max((o for o in p.opts if o.startswith("--")), key=len)
+                        raise type(e)(f"{flag}: {msg}") from None
+                break
         raise
+
+
+#: Messages of the library that open with prose, not a field name, and the parameter whose
+#: flag they are about (longest prefix first)
+_PROSE_HEADS = (
+    ("rotation re-check: window", "rotation_recheck_window"),
+    ("rotation re-check", "rotation_recheck"),
+    ("number of rotation angles", "angles"),
+    ("rotation margin", "rotation_margin"),
+    ("unsupported patch stride", "stride"),
+    ("binning hierarchy beta", "beta"),
+)
 
 
 #: "num_pairs must ..." (a field), "control.gain: must ..." (a scene key), each possibly after
@@ -414,7 +448,7 @@ def match(
     _warn_unused_refine_options(ctx, cfg.refine_mode, f"--backbone {backbone}")
     # Matching alone needs no calibration; a unit camera of the desired image's size will do.
     cam = K or Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
-    vs = _controller(desired, d_img, cam, cfg, dm, require_features=False)
+    vs = _controller(desired, d_img, cam, cfg, dm, require_features=False, mask_file=desired_mask)
     t0 = time.perf_counter()
     ref = vs.match_refined(c_img, cm)
     match_ms = 1000.0 * (time.perf_counter() - t0)
@@ -590,7 +624,7 @@ def rotate(
         rotation_fine=rotation_fine,
     )
     cam = Intrinsics(1.0, 1.0, 0.0, 0.0, d_img.shape[1], d_img.shape[0])
-    vs = _controller(desired, d_img, cam, cfg, dm)
+    vs = _controller(desired, d_img, cam, cfg, dm, mask_file=desired_mask)
     res = vs.compensate_rotation(c_img, cm)
     if not res.decided:
         pairs = ", ".join(f"{a:g}: {n}" for a, n in res.pairs.items())
@@ -905,6 +939,8 @@ def grasp_sim(
         ctl = {"gain": gain, "max_iterations": max_iterations}
         sc = sc.with_overrides("control", **{k: v for k, v in ctl.items() if v is not None})
         recipe = sc  # what a run directory compares: not the selection or the repeat counts
+        if trials == 0:
+            raise VitvsUsageError("--trials 0: no trials to run (give 1 or more per instance)")
         if trials is not None:
             sc = sc.with_trials(trials)
         sc = sc.select(_names(categories, "--categories"), _names(instances, "--instances"))

@@ -231,6 +231,14 @@ def prepare_dir(
                 f"expected a JSON object, got {type(old).__name__}; use --overwrite to start again",
             )
         new = json.loads(dumps(config))
+        kinds = [(c.get("records") or {}) for c in (old, new)]
+        kinds = [k.get("kind") if isinstance(k, dict) else None for k in kinds]
+        if kinds[0] and kinds[1] and kinds[0] != kinds[1]:  # grasp-sim's folder for servo-sim
+            raise InputFileError(
+                cfg_file,
+                f"this is a directory of {kinds[0]}s, not of {kinds[1]}s (another command's "
+                "output); use another --out",
+            )
         for key in keys:
             was, asked = comparable(old.get(key), new[key]), comparable(new[key], old.get(key))
             if was != asked:
