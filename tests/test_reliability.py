@@ -592,6 +592,13 @@ def test_9_options_the_method_does_not_use_are_warned_about(tmp_path, capfd):
         "vitvs: warning: --refine-option is ignored with --method pbvs (nothing refines)",
         "vitvs: warning: --dvs-gain is ignored with --method pbvs (only dvs uses it)",
     ]
+    # the ViT-VS front end with another method: named together, once
+    extra = ["--backbone", "dense-sift", "--pairs", "30", "--overwrite"]
+    code, _, err = run([*sim, *extra], capfd)
+    assert code == 0
+    assert err.splitlines() == [
+        "vitvs: warning: --backbone, --pairs are ignored with --method pbvs (only vitvs uses them)"
+    ]
 
 
 @pytest.mark.parametrize("overwrite", [False, True])

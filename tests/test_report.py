@@ -266,15 +266,18 @@ def test_outcomes_count_stops_and_convergence_by_wrapped_share(tmp_path):
 def test_paired_counts_runs_of_rows_with_the_same_starts(tmp_path):
     orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
     other = ServoConfig(method="orb", pose_seed=7)  # other starts: paired with nothing
+    strict = ServoConfig(method="akaze", protocol="strict")  # another ruler: nor this one
     conv = {"o": (1, 1, 0, 0, 1), "a": (1, 0, 1, 0, 1), "x": (1, 1, 1, 1, 1)}
-    for name, cfg in (("o", orb), ("a", akaze), ("x", other)):
+    conv["s"] = (0, 1, 0, 1, 0)
+    for name, cfg in (("o", orb), ("a", akaze), ("x", other), ("s", strict)):
         rows = [(bool(c), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for c in conv[name]]
         make_run_dir(tmp_path / name, cfg, make_records(cfg, rows), traj=False)
     groups, _ = groups_of(tmp_path)
     t = paired_table(groups)
     (row,) = csv_rows(t["csv"])  # the pose-seed-7 row pairs with neither
-    labels = {g.servo["method"] + str(g.servo["pose_seed"]): g.label for g in groups}
-    assert {row["row_a"], row["row_b"]} == {labels["orb41"], labels["akaze41"]}
+    labels = {g.servo["method"] + str(g.servo["pose_seed"]) + g.servo["protocol"]: g.label
+              for g in groups}  # fmt: skip
+    assert {row["row_a"], row["row_b"]} == {labels["orb41authors"], labels["akaze41authors"]}
     a_only, b_only = (row["a_only"], row["b_only"])
     assert (row["paired"], row["both"], row["neither"]) == ("5", "2", "1")
     assert sorted((a_only, b_only)) == ["1", "1"] and float(row["p_mcnemar"]) == 1.0

@@ -324,6 +324,37 @@ def _rotation_and_refine(ctx: typer.Context) -> dict:
     )
 
 
+#: servo-sim's parameters that only --method vitvs uses (the others refuse --refine and
+#: --rotation-fine outright: those change what a run is)
+_VITVS_ONLY = (
+    "backbone",
+    "size",
+    "beta",
+    "pairs",
+    "cutoff",
+    "weights",
+    "rotation_score",
+    "rotation_recheck_window",
+)
+
+
+def _warn_vitvs_only(ctx: typer.Context, method: str) -> None:
+    """One VitvsWarning naming the ViT-VS flags given on the command line with another
+    method: they are ignored (and only recorded in config.json)."""
+    given = []
+    for p in ctx.command.params:
+        source = ctx.get_parameter_source(p.name)
+        if p.name in _VITVS_ONLY and getattr(source, "name", None) == "COMMANDLINE":
+            given.append(max((o for o in p.opts if o.startswith("--")), key=len))
+    if given:
+        warnings.warn(
+            f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} ignored with --method "
+            f"{method} (only vitvs uses {'it' if len(given) == 1 else 'them'})",
+            VitvsWarning,
+            stacklevel=2,
+        )
+
+
 def _warn_unused_refine_options(ctx: typer.Context, refine_mode: str, what: str) -> None:
     """--refine-option given where the resolved mode is none (a sparse backbone, pbvs, dvs)
     without --refine none (that case warns already): nothing uses them."""
@@ -786,7 +817,10 @@ def servo_sim(
         )
     why = "--method vitvs with rotation compensation"
     _check_recheck(rotation_recheck, cfg.compensates_rotation, why)
-    warn_unused_options(backbone if method == "vitvs" else method, weights=weights)
+    if method == "vitvs":
+        warn_unused_options(backbone, weights=weights)
+    else:
+        _warn_vitvs_only(ctx, method)
     mode, what = cfg.controller.refine_mode, f"--backbone {backbone}"
     if method != "vitvs":
         mode, what = "none", f"--method {method}"

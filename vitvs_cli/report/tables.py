@@ -330,12 +330,14 @@ def outcomes_table(groups: list[ServoGroup]) -> dict:
 
 
 def _starts_key(g: ServoGroup) -> str:
-    """What makes two rows' run i the same start: the scene (the poster by its pixels, not its
-    path), the pose seed and the perturbation mode. The texture filter, the method and its
-    options may differ: those are what a paired comparison compares."""
+    """What makes two rows' run i the same start, judged by the same ruler: the scene (the
+    poster by its pixels, not its path), the pose seed, the perturbation mode and the protocol
+    (whose stop rules give the verdict). The texture filter, the method and its options may
+    differ: those are what a paired comparison compares."""
     scene = {k: v for k, v in (g.config.get("scene") or {}).items() if k != "poster_image"}
     servo = g.servo
-    return json.dumps([scene, servo.get("pose_seed"), servo.get("perturb")], sort_keys=True)
+    key = [scene, servo.get("pose_seed"), servo.get("perturb"), servo.get("protocol")]
+    return json.dumps(key, sort_keys=True)
 
 
 def _same_textures(a: dict, b: dict) -> bool:
@@ -382,8 +384,10 @@ def paired_table(groups: list[ServoGroup]) -> dict | None:
     if not any_pair:
         return None
     note = (
-        "\n\nRows with the same starts: the same scene (the poster by its pixels), pose seed "
-        "and perturbation, whatever the method, its options or the texture filter; run i of "
+        "\n\nRows with the same starts: the same scene (the poster by its pixels), pose seed, "
+        "perturbation and protocol (rows of two protocols are never paired: their verdicts "
+        "come from other stop rules), whatever the method, its options or the texture "
+        "filter; run i of "
         "one is paired with run i of the other where both drew the same texture. p: McNemar's "
         "exact test (two-sided binomial on the runs only one row converges): how likely a "
         "split at least this uneven is if the two rows converged equally often."
