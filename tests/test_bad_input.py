@@ -275,36 +275,40 @@ CASES = [
     # one angle has no rival: nothing to choose, no margin to print
     ("rotate-angles-1", ["rotate", *SIFT, "--angles", "1"], 2, "at least 2 (one angle"),
     # a library message that opens with prose names the flag it is about
-    (
-        "rotate-angles-flag",
-        ["rotate", *SIFT, "--angles", "1", "-o", "{w}/r.json"],
-        2,
-        "--angles: number of rotation angles",
-    ),
-    (
-        "rotate-margin-flag",
-        ["rotate", *SIFT, "--rotation-margin", "2", "-o", "{w}/r.json"],
-        2,
-        "--rotation-margin: rotation margin",
-    ),
-    (
-        "match-stride-flag",
-        ["match", *SIFT, "--stride", "5", "-o", "{w}/m.npz"],
-        2,
-        "--stride: unsupported patch stride 5",
-    ),
-    (
-        "match-beta-flag",
-        ["match", *SIFT, "--beta", "9", "-o", "{w}/m.npz"],
-        2,
-        "--beta: binning hierarchy beta",
-    ),
-    (
-        "servo-recheck-window-flag",
-        ["servo-sim", *SIFT, "--rotation-recheck-window", "0", "--poses", "1", "-o", "{w}/s"],
-        2,
-        "--rotation-recheck-window: rotation re-check: window",
-    ),
+    *[
+        (name, [cmd, *SIFT, *flag, "-o", out], 2, needle)
+        for name, cmd, flag, out, needle in (
+            ("rotate-angles-flag", "rotate", ["--angles", "1"], "{w}/r.json", "--angles: number"),
+            (
+                "rotate-margin-flag",
+                "rotate",
+                ["--rotation-margin", "2"],
+                "{w}/r.json",
+                "--rotation-margin: rotation margin",
+            ),
+            (
+                "match-stride-flag",
+                "match",
+                ["--stride", "5"],
+                "{w}/m.npz",
+                "--stride: unsupported patch stride 5",
+            ),
+            (
+                "match-beta-flag",
+                "match",
+                ["--beta", "9"],
+                "{w}/m.npz",
+                "--beta: binning hierarchy beta",
+            ),
+            (
+                "servo-recheck-window-flag",
+                "servo-sim",
+                ["--rotation-recheck-window", "0", "--poses", "1"],
+                "{w}/s",
+                "--rotation-recheck-window: rotation re-check: window",
+            ),
+        )
+    ],
     ("grasp-trials-0", ["grasp-sim", *SIFT, "--trials", "0", "-o", "{w}/g"], 2, "--trials 0"),
     ("rotate-seed", ["rotate", *SIFT, "--seed", "-1"], 2, "seed"),
     ("rotate-cut-jpeg", ["rotate", *SIFT, "{b}/cut.jpg", "{b}/d.png"], 2, "truncated JPEG"),
@@ -449,30 +453,16 @@ CASES = [
     ("report-no-config", ["report", "{b}/noconfig", "-o", "{w}/rep"], 2, "config.json"),
     ("report-out-file", ["report", "{b}/runs_ok", "-o", "{b}/d.png"], 2, "d.png"),
     ("report-trajectories", ["report", "{b}/runs_ok", "--trajectories", "-1"], 2, "-1"),
-    (
-        "report-trial-success-string",
-        ["report", "{b}/trial_success_str", "-o", "{w}/r"],
-        2,
-        "'success' must be true or false",
-    ),
-    (
-        "report-trial-negative",
-        ["report", "{b}/trial_negative", "-o", "{w}/r"],
-        2,
-        "end_error_mm must be a finite number >= 0",
-    ),
-    (
-        "report-trial-nan-tcp",
-        ["report", "{b}/trial_nan_tcp", "-o", "{w}/r"],
-        2,
-        "grasp.tcp_error_mm must be a finite number >= 0",
-    ),
-    (
-        "report-timing-nan",
-        ["report", "{b}/timing_nan", "-o", "{w}/r"],
-        2,
-        "control_loop_ms.median must be a finite number > 0",
-    ),
+    # grasp-sim trial and frame-rate lines are checked as run lines are
+    *[
+        (f"report-{d}", ["report", f"{{b}}/{d}", "-o", "{w}/r"], 2, needle)
+        for d, needle in (
+            ("trial_success_str", "'success' must be true or false"),
+            ("trial_negative", "end_error_mm must be a finite number >= 0"),
+            ("trial_nan_tcp", "grasp.tcp_error_mm must be a finite number >= 0"),
+            ("timing_nan", "control_loop_ms.median must be a finite number > 0"),
+        )
+    ],
     # an empty value (`-o "$OUT"` with OUT unset) would mean the current directory
     ("report-out-empty", ["report", "{b}/runs_ok", "-o", ""], 2, "-o has an empty value"),
     ("servo-out-empty", [*PBVS, "--out="], 2, "--out has an empty value"),

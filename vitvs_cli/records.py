@@ -110,6 +110,16 @@ def rotation_record(result, **extra) -> dict:
 STOP_REASONS = ("settled", "max_iterations", "lost", "diverged")
 
 
+#: what every servoing record measures: the iterations and the start and end errors
+_SERVO_MEASURES = (
+    "iterations",
+    "initial_error_m",
+    "initial_error_deg",
+    "end_error_mm",
+    "end_error_deg",
+)
+
+
 @dataclass
 class ServoRunRecord(Record):
     """One servo-sim run (see vitvs_cli/sim/metrics.py for the metrics).
@@ -160,11 +170,7 @@ class ServoRunRecord(Record):
     )
     #: the measured quantities: each a finite number >= 0, or None where not measured
     MEASURES = (
-        "iterations",
-        "initial_error_m",
-        "initial_error_deg",
-        "end_error_mm",
-        "end_error_deg",
+        *_SERVO_MEASURES,
         "path_length_m",
         "ape_cm",
         "ape_deg",
@@ -300,15 +306,7 @@ class GraspTrialRecord(Record):
     refine: dict | None = None
 
     #: the measured quantities a reader uses: each a finite number >= 0, or null / absent
-    MEASURES = (
-        "iterations",
-        "initial_error_m",
-        "initial_error_deg",
-        "end_error_mm",
-        "end_error_deg",
-        "sim_time_s",
-        "wall_time_s",
-    )
+    MEASURES = (*_SERVO_MEASURES, "sim_time_s", "wall_time_s")
     #: the same inside "grasp"
     GRASP_MEASURES = ("tcp_error_mm", "tilt_deg")
 
