@@ -364,6 +364,12 @@ CASES = [
     ("servo-no-converged", [*PBVS, "-o", "{b}/noconv"], 2, "record (missing converged)"),
     ("servo-other-config", [*PBVS, "--gain", "0.5", "-o", "{b}/runs_ok"], 2, "another"),
     (
+        "servo-into-grasp-dir-overwrite",  # --overwrite must not empty another command's folder
+        [*PBVS, "--overwrite", "-o", "{b}/graspdir"],
+        2,
+        "a directory of grasp-sim trials, not of servo-sim runs",
+    ),
+    (
         "servo-into-grasp-dir",
         [*PBVS, "-o", "{b}/graspdir"],
         2,

@@ -457,9 +457,9 @@ def test_images_are_read_upright_as_their_exif_says_rgb_without_alpha(tmp_path):
     np.testing.assert_array_equal(read_image(tmp_path / "c16.png"), a)
 
 
-def test_a_mask_with_alpha_is_read_by_its_alpha_where_it_is_not_opaque(tmp_path):
+def test_a_mask_with_alpha_is_read_by_its_alpha_where_it_varies(tmp_path):
     """A cut-out mask (transparent background) marks its foreground by alpha, whatever its
-    colour; an opaque RGBA mask is read by its colour, as a plain RGB one."""
+    colour; an RGBA mask of one opacity is read by its colour, as a plain RGB one."""
     from PIL import Image
 
     from vitvs_cli.io import read_mask
@@ -476,6 +476,10 @@ def test_a_mask_with_alpha_is_read_by_its_alpha_where_it_is_not_opaque(tmp_path)
     opaque[fg, :3] = 255
     Image.fromarray(opaque).save(tmp_path / "opaque.png")
     np.testing.assert_array_equal(read_mask(tmp_path / "opaque.png"), fg)
+    for level in (204, 0):  # one opacity everywhere carries no shape: the colour does
+        opaque[..., 3] = level
+        Image.fromarray(opaque).save(tmp_path / "flat.png")
+        np.testing.assert_array_equal(read_mask(tmp_path / "flat.png"), fg)
     grey_alpha = np.dstack([np.full((40, 60), 128, np.uint8), cut[..., 3]])
     Image.fromarray(grey_alpha, mode="LA").save(tmp_path / "la.png")
     np.testing.assert_array_equal(read_mask(tmp_path / "la.png"), fg)
@@ -598,6 +602,12 @@ def test_9_options_the_method_does_not_use_are_warned_about(tmp_path, capfd):
     assert code == 0
     assert err.splitlines() == [
         "vitvs: warning: --backbone, --pairs are ignored with --method pbvs (only vitvs uses them)"
+    ]
+    orb = [*sim[:2], "orb", *sim[3:]]  # a sparse method keeps its K best matches: --pairs counts
+    code, _, err = run([*orb, *extra], capfd)
+    assert code == 0
+    assert err.splitlines() == [
+        "vitvs: warning: --backbone is ignored with --method orb (only vitvs uses it)"
     ]
 
 

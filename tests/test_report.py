@@ -1011,6 +1011,8 @@ def test_a_new_report_into_the_same_out_leaves_none_of_the_old_ones_files(tmp_pa
     write_report([a, b], out, sample=0)
     assert (out / "paired.md").is_file() and (out / "paired.csv").is_file()
     (out / "notes.txt").write_text("mine")
+    with open(out / "index.md", "a") as f:  # linked from a hand-edited index: still not ours
+        f.write("\nSee [my notes](notes.txt).\n")
     res = write_report([a], out, sample=0)
     assert not (out / "paired.md").exists() and not (out / "paired.csv").exists()
     assert (out / "notes.txt").read_text() == "mine"

@@ -171,11 +171,17 @@ def test_garbage_file_is_a_weights_file_error(tmp_path, content, problem):
     assert str(path) in error_of(excinfo)
 
 
-def test_the_legacy_torch_format_still_reads(tmp_path):
-    """torch.save before the zip format (a bare pickle): its first byte passes the check."""
+def test_the_legacy_torch_format_and_a_renamed_safetensors_file_read(tmp_path):
+    """torch.save before the zip format (a bare pickle) passes the first-bytes check; a
+    safetensors file is known by its header whatever its name (model.pth, .SAFETENSORS)."""
+    from safetensors.torch import save_file
+
     path = tmp_path / "old.pth"
     torch.save({"w": torch.zeros(2)}, path, _use_new_zipfile_serialization=False)
     assert set(W._read_tensor_file(path)) == {"w"}
+    for name in ("model.pth", "model.SAFETENSORS"):
+        save_file({"v": torch.ones(3)}, str(tmp_path / name))
+        assert torch.equal(W._read_tensor_file(tmp_path / name)["v"], torch.ones(3))
 
 
 def test_a_pickle_that_is_not_a_state_dict(tmp_path):

@@ -341,10 +341,13 @@ _VITVS_ONLY = (
 def _warn_vitvs_only(ctx: typer.Context, method: str) -> None:
     """One VitvsWarning naming the ViT-VS flags given on the command line with another
     method: they are ignored (and only recorded in config.json)."""
-    given = []
+    from .config import SPARSE_METHODS
+
+    only = [n for n in _VITVS_ONLY if not (n == "pairs" and method in SPARSE_METHODS)]
+    given = []  # (sift, orb and akaze keep their K best matches: --pairs is theirs too)
     for p in ctx.command.params:
         source = ctx.get_parameter_source(p.name)
-        if p.name in _VITVS_ONLY and getattr(source, "name", None) == "COMMANDLINE":
+        if p.name in only and getattr(source, "name", None) == "COMMANDLINE":
             given.append(max((o for o in p.opts if o.startswith("--")), key=len))
     if given:
         warnings.warn(

@@ -344,16 +344,15 @@ def _check_depth_unit(path: Path, d: np.ndarray, integer: bool) -> None:
 
 def read_mask(path: str | Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
     """(H, W) bool; non-zero pixels are foreground. An empty mask is an error. A mask with an
-    alpha channel that is not opaque everywhere (a cut-out exported by an image editor) is
-    read by its alpha; an opaque one, like any colour mask, by its colour channels."""
+    alpha channel that varies (a cut-out exported by an image editor) is read by its alpha;
+    one with the same alpha everywhere (opaque, or a layer at one opacity), like any colour
+    mask, by its colour channels."""
     path = Path(path)
     _check_exists(path)
     m = _imread(path, "a mask image")
     if m.ndim == 3 and m.shape[2] in (2, 4):  # grey + alpha, colour + alpha
         alpha, colour = m[..., -1], m[..., :-1]
-        full = np.iinfo(alpha.dtype).max if alpha.dtype.kind in "ui" else 1.0
-        opaque = alpha.min() >= full
-        m = colour.max(axis=2) if opaque else alpha
+        m = alpha if alpha.min() != alpha.max() else colour.max(axis=2)
     elif m.ndim == 3:
         m = m.max(axis=2)
     m = m > 0

@@ -172,6 +172,24 @@ def read_records(
     return out_records
 
 
+def _refuse_another_kind(cfg_file: Path, config: dict) -> None:
+    """InputFileError when cfg_file is another command's (grasp-sim's directory given to
+    servo-sim): never resumed, and never emptied by --overwrite. An unreadable file is left to
+    the caller's checks."""
+    try:
+        old = json.loads(cfg_file.read_text())
+    except (OSError, ValueError):
+        return
+    kinds = [c.get("records") if isinstance(c, dict) else None for c in (old, config)]
+    kinds = [k.get("kind") if isinstance(k, dict) else None for k in kinds]
+    if kinds[0] and kinds[1] and kinds[0] != kinds[1]:
+        raise InputFileError(
+            cfg_file,
+            f"this is a directory of {kinds[0]}s, not of {kinds[1]}s (another command's "
+            "output); use another --out",
+        )
+
+
 def prepare_dir(
     out: Path,
     config: dict,
@@ -195,6 +213,7 @@ def prepare_dir(
 
     cfg_file = out / "config.json"
     item = prefix.removesuffix("s")  # runs -> run_0001.npz, trials -> trial_0001.npz
+    _refuse_another_kind(cfg_file, config)  # before --overwrite deletes anything
     if overwrite and out.exists() and shard_log is not None:
         others = [
             f.name
@@ -231,14 +250,6 @@ def prepare_dir(
                 f"expected a JSON object, got {type(old).__name__}; use --overwrite to start again",
             )
         new = json.loads(dumps(config))
-        kinds = [(c.get("records") or {}) for c in (old, new)]
-        kinds = [k.get("kind") if isinstance(k, dict) else None for k in kinds]
-        if kinds[0] and kinds[1] and kinds[0] != kinds[1]:  # grasp-sim's folder for servo-sim
-            raise InputFileError(
-                cfg_file,
-                f"this is a directory of {kinds[0]}s, not of {kinds[1]}s (another command's "
-                "output); use another --out",
-            )
         for key in keys:
             was, asked = comparable(old.get(key), new[key]), comparable(new[key], old.get(key))
             if was != asked:

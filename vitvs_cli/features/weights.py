@@ -193,21 +193,27 @@ def read_weights(
 
 def _read_tensor_file(path: Path) -> dict[str, torch.Tensor]:
     """Load a state dict from .safetensors or a torch pickle (weights only), on the CPU."""
-    if path.suffix != ".safetensors":
-        try:
-            with open(path, "rb") as f:
-                head = f.read(4)
-        except OSError as e:
-            raise WeightsFileError(path, f"cannot read ({e.strerror or e})") from None
-        # torch.save writes a zip archive (PK..), older versions a pickle (protocol 2+: 0x80)
-        if not (head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"):
-            raise WeightsFileError(
-                path,
-                "is not a weights file (neither a torch checkpoint, a zip archive or pickle, "
-                "nor .safetensors)",
-            )
     try:
-        if path.suffix == ".safetensors":
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError as e:
+        raise WeightsFileError(path, f"cannot read ({e.strerror or e})") from None
+    # safetensors: an 8-byte header length (within the file), then the JSON header; so named
+    # or not (a pickle's first 8 bytes read as that length lie far beyond its end)
+    n = int.from_bytes(head[:8], "little")
+    fits = head[8:9] == b"{" and 8 + n <= path.stat().st_size
+    safetensors = path.suffix.lower() == ".safetensors" or fits
+    # torch.save writes a zip archive (PK..), older versions a pickle (protocol 2+: 0x80) or,
+    # before torch 1.0, a tar archive
+    torch_file = head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"
+    if not (safetensors or torch_file or head[257:262] == b"ustar"):
+        raise WeightsFileError(
+            path,
+            "is not a weights file (neither a torch checkpoint, a zip archive or pickle, "
+            "nor safetensors)",
+        )
+    try:
+        if safetensors:
             from safetensors.torch import load_file
 
             obj = load_file(str(path), device="cpu")

@@ -130,7 +130,15 @@ def _previous_report_files(out: Path) -> set[str]:
     if not text.startswith("# vitvs report"):
         return set()
     names = set(re.findall(r"\]\(([^()/\\\s]+)\)", text))
-    return {n for n in names if (out / n).is_file() and n != "index.md"}
+    return {n for n in names if _REPORT_FILE.fullmatch(n) and (out / n).is_file()}
+
+
+#: The names of the files `report` writes besides index.md (tables and plots): only these are
+#: ever removed from --out, even where a hand-edited index.md links to other files
+_REPORT_FILE = re.compile(
+    r"(table1|precision|outcomes|paired|table1_vs_paper|table2|grasp_precision|frame_rate)"
+    r"\.(md|csv|tex)|[\w.-]+\.png"
+)
 
 
 def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper, sample):
@@ -139,7 +147,9 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
     # what reading the inputs found (partial rows, merged versions, runs counted once): every
     # table file carries it, so a table opened on its own says it too
     read_notes = "".join(f"\n- {n}" for n in notes)
-    read_notes = f"\n\nNotes on the inputs (as in index.md):{read_notes}" if notes else ""
+    read_notes = (
+        f"\n\nNotes on reading the inputs (index.md has them all):{read_notes}" if notes else ""
+    )
 
     def text(name: str, s: str) -> None:
         with atomic_path(out / name) as tmp:
@@ -289,7 +299,7 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
         body += figure(f"Frame rate on {m}", name, plot_frame_rate, rs, m)
     fr = frame_rate_tables(timings, groups)
     if fr["rows"]:
-        text("frame_rate.md", "# Frame rate per configuration\n\n" + fr["md"].lstrip())
+        text("frame_rate.md", "# Frame rate per configuration\n\n" + fr["md"].lstrip() + read_notes)
         text("frame_rate.csv", fr["csv"])
         body += [
             fr["md"].lstrip(),

@@ -177,7 +177,8 @@ def precision_table(groups: list[ServoGroup]) -> dict:
     """{"md", "csv"}: medians beside means, the runs within the precision target and the
     controller's time per stage; "cost" is a refined row's controller time over that of the
     same configuration with --refine none, where that row is among the inputs, over the runs
-    both rows have (same pose seed and run number); "own cost" the refined runs' controller
+    both rows have (the same --seed and run number; the pose seed is the same in both rows);
+    "own cost" the refined runs' controller
     time over it less the refine stage (precision_summary)."""
     sums = {g.key: precision_summary(g.records) for g in groups}
     by_key = {g.key: g for g in groups}
@@ -225,7 +226,8 @@ def precision_table(groups: list[ServoGroup]) -> dict:
         "stages: median over all runs of each run's mean time per iteration (a stage a run "
         "does not have counts 0). cost: the controller time over that of the same "
         "configuration with --refine none, where that row is among the inputs, medians over "
-        "the runs both rows have (timings from the machines and sittings the runs ran in, "
+        "the runs both rows have, by --seed and run number (timings from the machines and "
+        "sittings the runs ran in, "
         "so a busy machine moves it either way); own cost: each refined run's controller "
         "time over it less the refine stage, median over the runs (measured within each run)."
     )
