@@ -1027,3 +1027,16 @@ def test_wilson_interval_known_values():
     assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)  # not empty at 0/n
     assert wilson_interval(500, 500) == pytest.approx((0.9924, 1.0), abs=1e-4)
     assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    # exactly 1 (and 0) at the ends: a bar at 100% must not get a negative whisker
+    assert all(wilson_interval(n, n)[1] == 1.0 and wilson_interval(0, n)[0] == 0.0
+               for n in range(1, 1001))  # fmt: skip
+
+
+def test_a_row_where_every_run_converged_is_plotted(tmp_path):
+    """100/100 (a Wilson bound a hair below 1 in floating point made matplotlib refuse the
+    whisker: the report of the stored records failed)."""
+    cfg = ServoConfig(method="orb")
+    rows = [(True, 1.0, 0.1, 2.0, 1.0, 1.2, 100)] * 100
+    d = make_run_dir(tmp_path / "x", cfg, make_records(cfg, rows), traj=False)
+    res = write_report([d], tmp_path / "rep", sample=0)
+    assert (tmp_path / "rep" / "convergence.png") in res.written

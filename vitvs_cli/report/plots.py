@@ -67,7 +67,8 @@ def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool
         right = v
         if ci is not None and np.isfinite(ci[0]):
             lo, hi = 100 * ci[0], 100 * ci[1]
-            ax.errorbar(v, yi, xerr=[[v - lo], [hi - v]], fmt="none", ecolor="0.15", capsize=3)
+            err = [[max(0.0, v - lo)], [max(0.0, hi - v)]]  # never below 0 by rounding
+            ax.errorbar(v, yi, xerr=err, fmt="none", ecolor="0.15", capsize=3)
             right = hi
         ax.text(min(right, 100) + 1, yi, f"{v:.1f}%", va="center", fontsize=8)
     ax.set_yticks(y, [item[0] for item in items], fontsize=8)
