@@ -53,7 +53,9 @@ def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool
             for r in PAPER_TABLE1
             if r.cell("convergence_pct") is not None
         ]
-    fig = _figure(9, 1.6 + 0.38 * len(items))
+    # the labels take their own width (about 0.055 in a character at 8 pt): the bars keep 5 in
+    longest = max((len(item[0]) for item in items), default=0)
+    fig = _figure(max(9.0, 5.5 + 0.055 * longest), 1.6 + 0.38 * len(items))
     ax = fig.add_subplot()
     y = np.arange(len(items))[::-1]
     for yi, (_, v, quoted, ci) in zip(y, items, strict=True):
@@ -70,7 +72,7 @@ def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool
             err = [[max(0.0, v - lo)], [max(0.0, hi - v)]]  # never below 0 by rounding
             ax.errorbar(v, yi, xerr=err, fmt="none", ecolor="0.15", capsize=3)
             right = hi
-        ax.text(min(right, 100) + 1, yi, f"{v:.1f}%", va="center", fontsize=8)
+        ax.text(min(right, 100) + 2, yi, f"{v:.1f}%", va="center", fontsize=8)  # past the cap
     ax.set_yticks(y, [item[0] for item in items], fontsize=8)
     ax.set_xlim(0, 112)
     ax.set_xlabel("converged runs (%)")
