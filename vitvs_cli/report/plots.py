@@ -100,12 +100,14 @@ def plot_convergence(groups: list[ServoGroup], summaries: dict, with_paper: bool
 
 
 def plot_end_errors(groups: list[ServoGroup], path: Path):
-    fig = _figure(11, 2.2 + 0.4 * len(groups))
-    axes = fig.subplots(1, 2, sharey=True)
     labels = []
     for g in groups:
         n = sum(bool(r["converged"]) for r in g.records)
         labels.append(f"{g.label} (n={n})")
+    # the labels take their own width (about 0.055 in a character at 8 pt): the panels keep 8 in
+    longest = max((len(lab) for lab in labels), default=0)
+    fig = _figure(max(11.0, 8.0 + 0.055 * longest), 2.2 + 0.4 * len(groups))
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, key, unit in ((axes[0], "end_error_mm", "mm"), (axes[1], "end_error_deg", "deg")):
         data = []
         for g in groups:
@@ -123,7 +125,9 @@ def plot_end_errors(groups: list[ServoGroup], path: Path):
                 flierprops={"markersize": 3},
             )
         ax.set_xscale("log")
-        _plain_log_ticks(ax.xaxis)
+        xs = [x for d in data for x in d if np.isfinite(x)]
+        wide = bool(xs) and max(xs) / min(xs) > 10**2.5  # 1-2-5 ticks would run into each other
+        _plain_log_ticks(ax.xaxis, subs=(1.0,) if wide else (1.0, 2.0, 5.0))
         ax.set_xlabel(f"end error ({unit}), log scale")
         ax.set_title(f"{'Translation' if unit == 'mm' else 'Rotation'} end error")
         ax.grid(True, axis="x", which="both", alpha=0.3)
@@ -135,11 +139,11 @@ def plot_end_errors(groups: list[ServoGroup], path: Path):
     return _save(fig, path)
 
 
-def _plain_log_ticks(axis) -> None:
+def _plain_log_ticks(axis, subs=(1.0, 2.0, 5.0)) -> None:
     """Log axis ticks as plain numbers (0.5, 1, 2) instead of 5 x 10^-1."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_locator(LogLocator(base=10, subs=subs))
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     axis.set_minor_formatter(NullFormatter())
 
