@@ -354,6 +354,10 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
     f.write_text(json.dumps({**good, "cy": -3.0}))
     with pytest.warns(VitvsWarning, match=f"{f}: the principal point \\(160, -3\\) lies outside"):
         Intrinsics.from_json(f)
+    for w in ("1e400", "NaN"):  # JSON's inf and NaN: a one-line error, not int()'s traceback
+        f.write_text(json.dumps(good).replace("320", w))
+        with pytest.raises(ConfigError, match="width must be a whole number of pixels, got"):
+            Intrinsics.from_json(f)
     f.write_text(json.dumps(good))
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -28,6 +28,7 @@ from vitvs_cli.report import (
     read_timings,
     read_trials,
     table1,
+    table1_vs_paper,
     table2,
     write_report,
 )
@@ -181,6 +182,25 @@ def test_table1_equals_hand_computed_means_and_stds(tmp_path):
     # markdown and LaTeX show the same numbers, with n
     assert "| orb unperturbed [authors, bilinear] | 4 (3 conv.) | 75.0% | 2.00 ± 0.82 |" in t["md"]
     assert "orb unperturbed [authors, bilinear] & 4 & 75.0 & 3 & $2.00 \\pm 0.82$" in t["tex"]
+
+
+def test_a_row_with_one_converged_run_shows_its_values_without_a_spread(tmp_path):
+    # the population std of one value is 0: "5.00 ± 0.00" would read as a measured spread
+    orb_p = ServoConfig(method="orb", perturb="authors")
+    rows_p = [(True, 5.0, 0.5, 6.0, 2.5, 2.0, 200), (False, 1e3, 100.0, 80.0, 60.0, 5.0, 50)]
+    make_run_dir(tmp_path / "b", orb_p, make_records(orb_p, rows_p))
+    groups, _ = groups_of(tmp_path)
+    t = table1(groups, with_paper=False)
+    assert "| 2 (1 conv.) | 50.0% | 5.00 | 0.500 | 6.00 | 2.50 | 2.000 | 200 |" in t["md"]
+    assert "& 2 & 50.0 & 1 & $5.00$ & $0.500$" in t["tex"]
+    assert "± 0.00" not in precision_table(groups)["md"]
+    vs = table1_vs_paper(groups, t["summaries"])
+    assert "5.00 / - / -" in vs["md"] and "± 0.00" not in vs["md"]
+    # two converged runs get their spread again
+    rows_2 = [rows_p[0], (True, 7.0, 0.7, 6.0, 2.5, 2.0, 200)]
+    make_run_dir(tmp_path / "b", orb_p, make_records(orb_p, rows_2))
+    groups, _ = groups_of(tmp_path)
+    assert "| 6.00 ± 1.00 |" in table1(groups, with_paper=False)["md"]
 
 
 def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):
@@ -663,6 +683,16 @@ def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
         assert f"]({f.name})" in index
     assert "(paper, quoted)" in index and "| **mug** | all |" in index
     assert "Skipped" not in index
+
+
+def test_index_counts_a_repeated_run_line_once_as_the_tables_do(tmp_path):
+    cfg = ServoConfig(method="orb")
+    recs = make_records(cfg)
+    d = make_run_dir(tmp_path / "orb", cfg, recs + [recs[1]], traj=False)
+    write_report([d], tmp_path / "rep", sample=0)
+    index = (tmp_path / "rep" / "index.md").read_text()
+    assert f"| servo-sim | {d} | 4 runs (1 more line(s) of a run already read" in index
+    assert "| 4 (3 conv.) |" in index  # Table I: the same 4
 
 
 def test_a_report_from_one_kind_of_log_notes_the_missing_parts(tmp_path):

@@ -111,7 +111,7 @@ class Intrinsics:
                 raise ConfigError(f"{source}: {k} must be a number, got {d[k]!r}")
         try:
             for k in ("width", "height"):
-                if float(d[k]) != int(d[k]):
+                if not np.isfinite(d[k]) or float(d[k]) != int(d[k]):  # inf: no int
                     raise ValueError(f"{k} must be a whole number of pixels, got {d[k]!r}")
             return cls(
                 fx=float(d["fx"]),

@@ -164,13 +164,28 @@ def precision_summary(records: list[dict]) -> dict:
     return out
 
 
+def mean_std_text(v: tuple[float, float], fmt: str, n: int, pm: str = " ± ") -> str:
+    """'mean ± std' of a statistic over n values; the value alone for n = 1 (the std of one
+    value is 0 and says nothing), "-" when there is none."""
+    m, sd = v
+    if not np.isfinite(m):
+        return "-"
+    return f"{m:{fmt}}" if n == 1 else f"{m:{fmt}}{pm}{sd:{fmt}}"
+
+
+#: format_table's statistic columns and their number formats
+_TABLE_FORMATS = (
+    ("end_error_mm", ".2f"),
+    ("end_error_deg", ".3f"),
+    ("ape_cm", ".2f"),
+    ("ape_deg", ".2f"),
+    ("length_ratio", ".3f"),
+    ("iterations", ".0f"),
+)
+
+
 def format_table(groups: dict[str, dict]) -> str:
     """Markdown table, one row per group label (values shaped as `summarize` returns them)."""
-
-    def ms(v, fmt):
-        m, s = v
-        return "-" if not np.isfinite(m) else f"{m:{fmt}} ± {s:{fmt}}"
-
     head = (
         "| method | runs | converged (%) | end error (mm) | end error (°) | APE (cm) | APE (°) "
         "| length ratio | iterations |\n|---|---|---|---|---|---|---|---|---|"
@@ -178,11 +193,11 @@ def format_table(groups: dict[str, dict]) -> str:
     rows = [head]
     for label, s in groups.items():
         rate = s["convergence_rate"]  # NaN for no runs (an empty shard): no rate, not nan%
+        n = s["converged"]
         rows.append(
-            f"| {label} | {s['runs']} | {'-' if not np.isfinite(rate) else f'{100 * rate:.1f}%'} "
-            f"| {ms(s['end_error_mm'], '.2f')} | {ms(s['end_error_deg'], '.3f')} "
-            f"| {ms(s['ape_cm'], '.2f')} | {ms(s['ape_deg'], '.2f')} "
-            f"| {ms(s['length_ratio'], '.3f')} | {ms(s['iterations'], '.0f')} |"
+            f"| {label} | {s['runs']} | {'-' if not np.isfinite(rate) else f'{100 * rate:.1f}%'} | "
+            + " | ".join(mean_std_text(s[k], f, n) for k, f in _TABLE_FORMATS)
+            + " |"
         )
     return "\n".join(rows)
 

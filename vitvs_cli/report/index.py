@@ -177,7 +177,13 @@ def _write_all(out, run_dirs, groups, trials, timings, found, notes, with_paper,
         "|---|---|---|",
     ]
     for rd in run_dirs:
-        idx.append(f"| servo-sim | {rd.path} | {len(rd.records)} runs |")
+        distinct = len({r["run"] for r in rd.records})  # a repeated run line counts once
+        again = len(rd.records) - distinct
+        idx.append(
+            f"| servo-sim | {rd.path} | {distinct} runs"
+            + (f" ({again} more line(s) of a run already read, not counted)" if again else "")
+            + " |"
+        )
     trial_counts = defaultdict(int)
     for t in trials:
         trial_counts[t["_file"]] += 1
