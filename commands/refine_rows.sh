@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The refinement comparison (README, "Refinement below the patch grid"): servo-sim with one
-# backbone and every --refine MODE on the same first POSES poses, per poster and perturbation,
+# The refinement comparison (README, "Measured here", the table "Every refinement mode and the
+# classical anchors on the first 100 poses"): servo-sim with one backbone and every
+# --refine MODE on the same first POSES poses, per poster and perturbation,
 # under the authors' protocol; then `vitvs report`, whose precision.md has the medians, the runs
 # within 2 mm / 0.2 deg, the time per controller stage and each mode's cost against `none`.
 #
