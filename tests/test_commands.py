@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -208,3 +210,48 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
         ["bash", str(script)], env=env | {"ROTATION_FINE": "yes"}, capture_output=True, text=True
     )
     assert bad.returncode == 2 and "ROTATION_FINE" in bad.stderr
+
+
+def _first_run_ruler():
+    spec = importlib.util.spec_from_file_location(
+        "first_run_ruler", Path(__file__).resolve().parents[1] / "commands" / "first_run_ruler.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, capsys):
+    from test_report import make_run_dir, record
+
+    from vitvs_cli.config import ServoConfig
+
+    ruler = _first_run_ruler()
+    cfg = ServoConfig(method="vitvs", backbone="dense-sift", max_iterations=300)
+    recs = [
+        record(0, True, 1.0, 0.1, 2.0, 1.0, 1.1, 300, cfg=cfg),  # its own start: 0.5 m
+        record(1, False, 40.0, 2.0, 2.0, 1.0, 1.1, 300, cfg=cfg),  # within run 0's bounds
+        record(2, True, 60.0, 2.0, 2.0, 1.0, 1.1, 300, cfg=cfg),  # 10% of its own 0.8 m only
+        record(3, False, 900.0, 90.0, 2.0, 1.0, 1.1, 50, cfg=cfg),  # its own bound stopped it
+        record(4, False, 10.0, 4.5, 2.0, 1.0, 1.1, 300, cfg=cfg),  # rotation over 10% of 40
+    ]
+    recs[0].update(rolled_start_error_m=0.5, rolled_start_error_deg=40.0)
+    recs[1]["stop_reason"] = recs[4]["stop_reason"] = "max_iterations"
+    recs[2].update(initial_error_m=0.8, stop_reason="max_iterations")
+    d = make_run_dir(tmp_path / "row", cfg, recs, traj=False)
+    assert ruler.main([str(d)]) == 0
+    out = capsys.readouterr().out
+    # per run: 0 and 2; run 0's start (50 mm, 4 deg): 0 and 1; run 3 counted apart
+    assert f"| {d} | 5 | 2 | 2 | 50.0 mm, 4.00 deg | 1 |" in out
+    # an older record without the rolled start: the benchmark's run 0 rolled by its turn,
+    # 62.36 cm and 47.36 deg from the goal after the nearest quarter turn (90 deg)
+    run0 = {k: v for k, v in recs[0].items() if not k.startswith("rolled")}
+    run0["rotation"] = {"angle_deg": 90.0}
+    config = json.loads((d / "config.json").read_text())
+    t, r = ruler.first_run_start(config, run0)
+    assert (round(t, 4), round(r, 2)) == (0.6236, 47.36)
+    orb = ServoConfig(method="orb")
+    make_run_dir(tmp_path / "orb", orb, [record(0, True, 1, 0.1, 2, 1, 1.1, 300, cfg=orb)])
+    assert ruler.main([str(tmp_path / "orb")]) == 0
+    assert "not a vitvs row of --protocol authors; skipped" in capsys.readouterr().err
+    assert ruler.main([str(tmp_path / "missing")]) == 2
