@@ -30,7 +30,7 @@ from vitvs_cli.errors import VitvsError
 from vitvs_cli.geometry import pose_error, roll
 from vitvs_cli.report.inputs import find_logs, read_run_dir
 from vitvs_cli.sim.poses import benchmark_poses
-from vitvs_cli.sim.scene import R_WORLD_DOWN
+from vitvs_cli.sim.scene import SceneConfig
 
 #: the stops at which the authors' scripts give a verdict
 JUDGED_STOPS = ("settled", "max_iterations")
@@ -44,10 +44,8 @@ def first_run_start(config: dict, run0: dict) -> tuple[float, float]:
     if not rot:  # no rotation compensation: the sampled pose is the start
         return float(run0["initial_error_m"]), float(run0["initial_error_deg"])
     angle = rot.get("roll_deg", rot.get("angle_deg", 0.0))
-    scene = config["scene"]
-    T_goal = np.eye(4)  # scene.SceneConfig.T_world_desired, from config.json's values
-    T_goal[:3, :3] = R_WORLD_DOWN
-    T_goal[2, 3] = scene["poster_z_m"] + scene["desired_height_m"]
+    keys = ("poster_z_m", "desired_height_m")  # all the desired pose depends on
+    T_goal = SceneConfig(**{k: config["scene"][k] for k in keys}).T_world_desired
     T = benchmark_poses(1, seed=config["servo"]["pose_seed"])[0] @ roll(angle)
     t, r = pose_error(T, T_goal)
     return float(t), float(np.degrees(r))
