@@ -8,10 +8,12 @@ test) is against the start errors of the FIRST sample, after its rotation compen
 `ibvs_standard.py` (SIFT/ORB/AKAZE) sets them per run, as servo-sim does for every method.
 This script re-judges each run of a vitvs row against run 0's (rolled) start errors:
 converged = end translation < 10% and end rotation < 10% of run 0's, at the stops where the
-authors judge (the velocity-trend stop and the cap); a run servo-sim stopped as "diverged"
-(its own 2x or 5x bound) before the cap would have gone on under the first run's bound, so
-its re-judgement is not exact: such runs are counted apart. Rows capped at 300 iterations
-(where ViT-VS's divergence test first applies) have none.
+authors judge (the velocity-trend stop and the cap; a run servo-sim stopped at the cap by its
+own divergence bound is judged as at the cap); a run servo-sim stopped as "diverged" before
+the cap would have gone on under the first run's bound, so its re-judgement is not exact:
+such runs are counted apart. Rows capped at 300 iterations (where ViT-VS's divergence test
+first applies) have none. A run number read twice counts once; a directory without run 0 (a
+shard, a partial row) is skipped, saying so.
 
 Run 0's rolled start errors come from its record (`rolled_start_error_m/_deg`, written since
 2026-12-21) or, for older records, from the benchmark's start pose (`--pose-seed`) rolled by
@@ -51,26 +53,36 @@ def first_run_start(config: dict, run0: dict) -> tuple[float, float]:
     return float(t), float(np.degrees(r))
 
 
-def judge(config: dict, records: list[dict]) -> dict:
-    """Per-run and first-run verdicts of one row's records."""
-    run0 = next((r for r in records if r["run"] == 0), None)
-    if run0 is None:
-        raise VitvsError("no run 0 among the records: the first run's start is not known")
-    t0, r0 = first_run_start(config, run0)
+def judge(config: dict, records: list[dict]) -> dict | None:
+    """Per-run and first-run verdicts of one row's records (a run number read twice counts
+    once, as first read, as `report` counts it); None without run 0."""
+    runs: dict[int, dict] = {}
+    for r in records:
+        runs.setdefault(r["run"], r)
+    if 0 not in runs:
+        return None
+    t0, r0 = first_run_start(config, runs[0])
     cap = config["servo"]["max_iterations"]
     first = inexact = 0
-    for r in records:
-        if r["stop_reason"] == "diverged" and r["iterations"] < cap:
-            inexact += 1
+    for r in runs.values():
+        stop = r["stop_reason"]
+        if stop == "diverged" and r["iterations"] < cap:
+            inexact += 1  # their bound (2x run 0's start) might have let it go on
             continue
+        # at the cap servo-sim checks its own divergence bound first: judged as at the cap
+        # (within 10% of run 0's start it is inside their 2x bound too)
+        judged = stop in JUDGED_STOPS or stop == "diverged"
+        end_mm, end_deg = r.get("end_error_mm"), r.get("end_error_deg")
         first += bool(
-            r["stop_reason"] in JUDGED_STOPS
-            and r["end_error_mm"] < 100.0 * t0  # 10% of t0 (m) in mm
-            and r["end_error_deg"] < 0.1 * r0
+            judged
+            and end_mm is not None
+            and end_deg is not None
+            and end_mm < 100.0 * t0  # 10% of t0 (m) in mm
+            and end_deg < 0.1 * r0
         )
     return {
-        "runs": len(records),
-        "per_run": sum(bool(r["converged"]) for r in records),
+        "runs": len(runs),
+        "per_run": sum(bool(r["converged"]) for r in runs.values()),
         "first_run": first,
         "inexact": inexact,
         "bound_mm": 100.0 * t0,
@@ -93,7 +105,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"first_run_ruler: {d}: not a vitvs row of --protocol authors; skipped",
                       file=sys.stderr)  # fmt: skip
                 continue
-            rows.append((d, judge(rd.config, rd.records)))
+            j = judge(rd.config, rd.records)
+            if j is None:  # a shard or a partial row without run 0
+                print(
+                    f"first_run_ruler: {d}: no run 0, so no first start; skipped", file=sys.stderr
+                )
+                continue
+            rows.append((d, j))
     except VitvsError as e:
         print(f"first_run_ruler: {e}", file=sys.stderr)
         return 2

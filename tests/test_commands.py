@@ -238,11 +238,17 @@ def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, 
     recs[0].update(rolled_start_error_m=0.5, rolled_start_error_deg=40.0)
     recs[1]["stop_reason"] = recs[4]["stop_reason"] = "max_iterations"
     recs[2].update(initial_error_m=0.8, stop_reason="max_iterations")
-    d = make_run_dir(tmp_path / "row", cfg, recs, traj=False)
+    # stopped at the cap by its own bound (2x its 1 cm start), within run 0's 10%
+    recs.append(record(5, False, 30.0, 1.0, 2.0, 1.0, 1.1, 300, cfg=cfg))
+    recs[5]["initial_error_m"] = 0.01
+    d = make_run_dir(tmp_path / "row", cfg, recs + [recs[1]], traj=False)  # run 1 twice
     assert ruler.main([str(d)]) == 0
     out = capsys.readouterr().out
-    # per run: 0 and 2; run 0's start (50 mm, 4 deg): 0 and 1; run 3 counted apart
-    assert f"| {d} | 5 | 2 | 2 | 50.0 mm, 4.00 deg | 1 |" in out
+    # per run: 0 and 2; run 0's start (50 mm, 4 deg): 0, 1 and 5; run 3 counted apart
+    assert f"| {d} | 6 | 2 | 3 | 50.0 mm, 4.00 deg | 1 |" in out
+    make_run_dir(tmp_path / "shard", cfg, recs[1:3], traj=False)  # no run 0
+    assert ruler.main([str(tmp_path / "shard")]) == 0
+    assert "no run 0, so no first start; skipped" in capsys.readouterr().err
     # an older record without the rolled start: the benchmark's run 0 rolled by its turn,
     # 62.36 cm and 47.36 deg from the goal after the nearest quarter turn (90 deg)
     run0 = {k: v for k, v in recs[0].items() if not k.startswith("rolled")}

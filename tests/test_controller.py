@@ -358,6 +358,9 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
         f.write_text(json.dumps(good).replace("320", w))
         with pytest.raises(ConfigError, match="width must be a whole number of pixels, got"):
             Intrinsics.from_json(f)
+    f.write_text(json.dumps({**good, "fx": 10**400}))  # an int past float's range
+    with pytest.raises(ConfigError, match="int too large to convert to float"):
+        Intrinsics.from_json(f)
     f.write_text(json.dumps(good))
     with warnings.catch_warnings():
         warnings.simplefilter("error")

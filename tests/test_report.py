@@ -178,7 +178,7 @@ def test_table1_equals_hand_computed_means_and_stds(tmp_path):
     p = rows["orb perturbed (authors) [authors, bilinear]"]
     assert float(p["convergence_pct"]) == pytest.approx(50.0)
     assert float(p["end_error_mm_mean"]) == pytest.approx(5.0)
-    assert float(p["end_error_mm_std"]) == pytest.approx(0.0)
+    assert p["end_error_mm_std"] == ""  # one converged run: no spread measured
     # markdown and LaTeX show the same numbers, with n
     assert "| orb unperturbed [authors, bilinear] | 4 (3 conv.) | 75.0% | 2.00 ± 0.82 |" in t["md"]
     assert "orb unperturbed [authors, bilinear] & 4 & 75.0 & 3 & $2.00 \\pm 0.82$" in t["tex"]
@@ -196,11 +196,14 @@ def test_a_row_with_one_converged_run_shows_its_values_without_a_spread(tmp_path
     assert "± 0.00" not in precision_table(groups)["md"]
     vs = table1_vs_paper(groups, t["summaries"])
     assert "5.00 / - / -" in vs["md"] and "± 0.00" not in vs["md"]
-    # two converged runs get their spread again
-    rows_2 = [rows_p[0], (True, 7.0, 0.7, 6.0, 2.5, 2.0, 200)]
-    make_run_dir(tmp_path / "b", orb_p, make_records(orb_p, rows_2))
+    # two converged runs get their spread again, but not a column that only one of them has
+    recs = make_records(orb_p, [rows_p[0], (True, 7.0, 0.7, 6.0, 2.5, 2.0, 200)])
+    recs[1].update(ape_cm=None, ape_deg=None, length_ratio=None)
+    make_run_dir(tmp_path / "b", orb_p, recs)
     groups, _ = groups_of(tmp_path)
-    assert "| 6.00 ± 1.00 |" in table1(groups, with_paper=False)["md"]
+    md = table1(groups, with_paper=False)["md"]
+    assert "| 2 (2 conv.) | 100.0% | 6.00 ± 1.00 | 0.600 ± 0.100 | 6.00 | 2.50 | 2.000 |" in md
+    assert "| 6.0 | 2.00 |" in precision_table(groups)["md"]  # APE cm, length ratio: one value
 
 
 def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):

@@ -111,7 +111,8 @@ class Intrinsics:
                 raise ConfigError(f"{source}: {k} must be a number, got {d[k]!r}")
         try:
             for k in ("width", "height"):
-                if not np.isfinite(d[k]) or float(d[k]) != int(d[k]):  # inf: no int
+                v = d[k]  # inf and NaN: no int; an int past float's range: OverflowError
+                if (isinstance(v, float) and not np.isfinite(v)) or float(v) != int(v):
                     raise ValueError(f"{k} must be a whole number of pixels, got {d[k]!r}")
             return cls(
                 fx=float(d["fx"]),
@@ -121,7 +122,7 @@ class Intrinsics:
                 width=int(d["width"]),
                 height=int(d["height"]),
             )
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:
             raise ConfigError(f"{source}: values must be numbers ({e})") from None
 
     @classmethod

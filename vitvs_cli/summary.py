@@ -31,11 +31,12 @@ STAT_KEYS = ("end_error_mm", "end_error_deg", "ape_cm", "ape_deg", "length_ratio
 
 
 def mean_std(xs: Iterable) -> tuple[float, float]:
-    """(mean, population std) of the finite values of `xs`; (nan, nan) when there are none."""
+    """(mean, population std) of the finite values of `xs`; (nan, nan) when there are none,
+    and a NaN std for a single value (no spread measured: tables print the value alone)."""
     a = np.asarray([x for x in xs if x is not None and np.isfinite(x)], float)
     if len(a) == 0:
         return float("nan"), float("nan")
-    return float(a.mean()), float(a.std())
+    return float(a.mean()), float(a.std()) if len(a) > 1 else float("nan")
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -115,11 +116,12 @@ CONTROLLER_STAGES = ("features", "matching", "refine", "control")
 
 
 def median_mean_std(xs: Iterable) -> tuple[float, float, float]:
-    """(median, mean, population std) of the finite values of `xs`; NaNs when there are none."""
+    """(median, mean, population std) of the finite values of `xs`; NaNs when there are none,
+    and a NaN std for a single value (as mean_std)."""
     a = np.asarray([x for x in xs if x is not None and np.isfinite(x)], float)
     if len(a) == 0:
         return float("nan"), float("nan"), float("nan")
-    return float(np.median(a)), float(a.mean()), float(a.std())
+    return float(np.median(a)), float(a.mean()), float(a.std()) if len(a) > 1 else float("nan")
 
 
 def precision_summary(records: list[dict]) -> dict:
@@ -164,13 +166,13 @@ def precision_summary(records: list[dict]) -> dict:
     return out
 
 
-def mean_std_text(v: tuple[float, float], fmt: str, n: int, pm: str = " ± ") -> str:
-    """'mean ± std' of a statistic over n values; the value alone for n = 1 (the std of one
-    value is 0 and says nothing), "-" when there is none."""
+def mean_std_text(v: tuple[float, float], fmt: str, pm: str = " ± ") -> str:
+    """'mean ± std' as mean_std returns it; the value alone without a std (a single value:
+    its std of 0 would read as a measured spread), "-" when there is none."""
     m, sd = v
     if not np.isfinite(m):
         return "-"
-    return f"{m:{fmt}}" if n == 1 else f"{m:{fmt}}{pm}{sd:{fmt}}"
+    return f"{m:{fmt}}{pm}{sd:{fmt}}" if np.isfinite(sd) else f"{m:{fmt}}"
 
 
 #: format_table's statistic columns and their number formats
@@ -193,10 +195,9 @@ def format_table(groups: dict[str, dict]) -> str:
     rows = [head]
     for label, s in groups.items():
         rate = s["convergence_rate"]  # NaN for no runs (an empty shard): no rate, not nan%
-        n = s["converged"]
         rows.append(
             f"| {label} | {s['runs']} | {'-' if not np.isfinite(rate) else f'{100 * rate:.1f}%'} | "
-            + " | ".join(mean_std_text(s[k], f, n) for k, f in _TABLE_FORMATS)
+            + " | ".join(mean_std_text(s[k], f) for k, f in _TABLE_FORMATS)
             + " |"
         )
     return "\n".join(rows)

@@ -127,7 +127,7 @@ def table1(groups: list[ServoGroup], with_paper: bool) -> dict:
     def tex_row(label, runs, conv, n, s):
         cells = [_tex_escape(label), str(runs), f"{conv:.1f}", str(n)]
         for k in _STATS:
-            text = mean_std_text(s[k], fmts[k], n, pm=" \\pm ")
+            text = mean_std_text(s[k], fmts[k], pm=" \\pm ")
             cells.append("--" if text == "-" else f"${text}$")
         return " & ".join(cells) + " \\\\"
 
@@ -167,12 +167,12 @@ def _coarse_key(g: ServoGroup) -> str | None:
     return json.dumps(coarse, sort_keys=True, default=str)
 
 
-def _mms(v: tuple[float, float, float], digits: int, n: int) -> str:
-    """'median / mean ± std' over n values; the value alone for one."""
+def _mms(v: tuple[float, float, float], digits: int) -> str:
+    """'median / mean ± std' as median_mean_std returns it; the value alone for one."""
     med, mean, std = v
     if not np.isfinite(med):
         return "-"
-    if n == 1:
+    if not np.isfinite(std):
         return f"{med:.{digits}f}"
     return f"{med:.{digits}f} / {mean:.{digits}f} ± {std:.{digits}f}"
 
@@ -205,15 +205,15 @@ def precision_table(groups: list[ServoGroup]) -> dict:
         base = by_key.get(_coarse_key(g) or "")
         cost, shared = _shared_cost(g, base) if base is not None else (float("nan"), 0)
         own = p["own_cost"] if _coarse_key(g) is not None else float("nan")
-        ctl, nc = p["controller_ms"], p["converged"]
+        ctl = p["controller_ms"]
         stages = " | ".join(
             "-" if not np.isfinite(p["stages_ms"][k]) else f"{p['stages_ms'][k]:.1f}"
             for k in CONTROLLER_STAGES
         )
         md.append(
             f"| {g.label} | {p['converged']}/{p['runs']} | {p['in_target']} | "
-            f"{_mms(p['end_error_mm'], 2, nc)} | {_mms(p['end_error_deg'], 3, nc)} | "
-            f"{_mms(p['ape_cm'], 1, nc)} | {_mms(p['length_ratio'], 2, nc)} | {p['long_paths']} | "
+            f"{_mms(p['end_error_mm'], 2)} | {_mms(p['end_error_deg'], 3)} | "
+            f"{_mms(p['ape_cm'], 1)} | {_mms(p['length_ratio'], 2)} | {p['long_paths']} | "
             f"{'-' if not np.isfinite(ctl) else f'{ctl:.1f}'} | {stages} | "
             f"{'-' if not np.isfinite(cost) else f'{cost:.2f}x ({shared} runs)'} | "
             f"{'-' if not np.isfinite(own) else f'{own:.2f}x'} |"
@@ -452,14 +452,10 @@ def grasp_precision_table(trials: list[dict]) -> dict:
     for c, ts in cols.items():
         grasps = [t.get("grasp") or {} for t in ts]
         executed = [g for g in grasps if g.get("tcp_error_mm") is not None]
-        values = {
-            "tcp": [g["tcp_error_mm"] for g in executed],
-            "tilt": [g.get("tilt_deg") for g in executed],
-            "cam": [t.get("end_error_mm") for t in ts],
-            "its": [t.get("iterations") for t in ts],
-        }
-        tcp, tilt, cam, its = (median_mean_std(v) for v in values.values())
-        n = {k: sum(x is not None and np.isfinite(x) for x in v) for k, v in values.items()}
+        tcp = median_mean_std(g["tcp_error_mm"] for g in executed)
+        tilt = median_mean_std(g.get("tilt_deg") for g in executed)
+        cam = median_mean_std(t.get("end_error_mm") for t in ts)
+        its = median_mean_std(t.get("iterations") for t in ts)
         stops = [t.get("servo_stop_reason") for t in ts]
         settled, at_cap = stops.count("settled"), stops.count("max_iterations")
         ok = sum(bool(t["success"]) for t in ts)
@@ -474,9 +470,8 @@ def grasp_precision_table(trials: list[dict]) -> dict:
             return "-" if not np.isfinite(v) else f"{v:.1f}"
 
         md.append(
-            f"| {c} | {ok}/{len(ts)} | {settled} | {at_cap} | {_mms(tcp, 1, n['tcp'])} | "
-            f"{_mms(tilt, 1, n['tilt'])} | {_mms(cam, 1, n['cam'])} | {_mms(its, 0, n['its'])} | "
-            f"{ms(ctl[c])} | "
+            f"| {c} | {ok}/{len(ts)} | {settled} | {at_cap} | {_mms(tcp, 1)} | "
+            f"{_mms(tilt, 1)} | {_mms(cam, 1)} | {_mms(its, 0)} | {ms(ctl[c])} | "
             + " | ".join(ms(stages[k]) for k in CONTROLLER_STAGES)
             + f" | {'-' if not np.isfinite(cost) else f'{cost:.2f}x'}"
             + f" | {'-' if not np.isfinite(own) else f'{own:.2f}x'} |"
@@ -641,11 +636,11 @@ def _dash(v) -> str:
 # Ours beside the paper's ---------------------------------------------------------------------
 def measured_cells(s: dict) -> dict[str, tuple[float, float] | None]:
     """A summary in the paper's columns: convergence (%, no std) and (mean, std) per column;
-    no std (None) over a single converged run."""
+    no std (None) over a single value."""
     out: dict = {"convergence_pct": (100.0 * s["convergence_rate"], None)}
     for k in COLUMN_KEYS[1:]:
         m, sd = s[k]
-        out[k] = (m, sd if s["converged"] != 1 else None) if np.isfinite(m) else None
+        out[k] = (m, sd if np.isfinite(sd) else None) if np.isfinite(m) else None
     return out
 
 
