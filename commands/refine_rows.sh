@@ -7,13 +7,16 @@
 #
 #   [POSES=100] [WORKERS=2] [OUT=runs/refine] [MODES="none subpatch stride local guided"] \
 #   [PERTURBS="none authors clipped"] [POSTERS="builtin coffee"] [BACKBONE=dense-sift] \
-#   [MAX_ITERATIONS=300] [ROTATION_FINE=0] bash commands/refine_rows.sh [more servo-sim options]
+#   [MAX_ITERATIONS=300] [ROTATION_FINE=0] [ROTATION_SCORE=paper] \
+#   bash commands/refine_rows.sh [more servo-sim options]
 #
 # POSTERS: "builtin" (the procedural poster), "coffee" (scikit-image's public-domain photo,
 # needs `pip install scikit-image`; written to $OUT/poster_coffee.png) or an image file.
 # Each row has its own run directory $OUT/<poster>_<perturb>_<mode>; running again resumes
 # (finished runs are skipped), so POSES can grow from one sitting to the next; ROTATION_FINE=1
-# adds --rotation-fine and "_fine" to each directory name. The README's
+# adds --rotation-fine and "_fine" to each directory name; ROTATION_SCORE (paper, buddies,
+# geometric) is passed as --rotation-score, and a score other than paper is appended to the
+# name ("_geometric"), so a row keeps its meaning whatever servo-sim's default. The README's
 # rows ran with BACKBONE=dense-sift (no DINOv2 weights here); with the weights,
 # BACKBONE=dinov2_vits14 runs the same rows unchanged. MAX_ITERATIONS=300 is the earliest stop
 # the authors' rules allow (their cap is 1500).
@@ -33,6 +36,12 @@ case ${ROTATION_FINE:-0} in
 0) ;;
 1) fine_opts=(--rotation-fine) tag=_fine ;;
 *) echo "refine_rows: ROTATION_FINE must be 0 or 1, got $ROTATION_FINE" >&2; exit 2 ;;
+esac
+score=${ROTATION_SCORE:-paper}
+case $score in
+paper) ;;
+buddies | geometric) tag="${tag}_$score" ;;
+*) echo "refine_rows: ROTATION_SCORE must be paper, buddies or geometric, got $score" >&2; exit 2 ;;
 esac
 mkdir -p "$OUT"
 
@@ -61,7 +70,7 @@ PY
       if ! "$VITVS" servo-sim --method vitvs --backbone "$BACKBONE" --refine "$mode" \
         --protocol authors --max-iterations "$MAX_ITERATIONS" --poses "$POSES" \
         --workers "$WORKERS" --record none --no-progress -o "$dir" \
-        "${poster_opts[@]}" "${perturb_opts[@]}" "${fine_opts[@]}" "$@"; then
+        --rotation-score "$score" "${poster_opts[@]}" "${perturb_opts[@]}" "${fine_opts[@]}" "$@"; then
         echo "refine_rows: $dir failed; continuing with the others" >&2
         failed+=("$dir")
       fi

@@ -72,7 +72,8 @@ for m in $methods; do
     fi
     opts+=(-o "$dir")
     [ "$p" != none ] && opts+=(--perturb "$p")
-    [ "$m" = vitvs ] && opts+=(--refine none --no-rotation-fine "${vitvs_opts[@]}")  # the paper's method
+    # the paper's method: patch-grid pairs, quarter turns by the paper's score
+    [ "$m" = vitvs ] && opts+=(--refine none --no-rotation-fine --rotation-score paper "${vitvs_opts[@]}")
     echo "table1: $m $cond -> $dir"
     if ! "$VITVS" servo-sim "${opts[@]}" "$@"; then
       echo "table1: servo-sim $m $cond failed; continuing with the others" >&2

@@ -181,6 +181,7 @@ def test_table1_vitvs_rows_are_the_papers_method_when_weights_are_found(tmp_path
     assert len(rows) == 2  # unperturbed and the authors' perturbation
     for c in rows:
         assert c[c.index("--refine") + 1] == "none" and "--no-rotation-fine" in c
+        assert c[c.index("--rotation-score") + 1] == "paper"
 
 
 def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path):
@@ -206,10 +207,25 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
     calls = [c for c in (tmp_path / "calls").read_text().splitlines() if f" -o {p}/" in c]
     # a plain row says so, so that it keeps its meaning whatever the default becomes
     assert len(calls) == 2 and all("--no-rotation-fine" in c.split() for c in calls)
+    assert all(c.split()[c.split().index("--rotation-score") + 1] == "paper" for c in calls)
     bad = subprocess.run(
         ["bash", str(script)], env=env | {"ROTATION_FINE": "yes"}, capture_output=True, text=True
     )
     assert bad.returncode == 2 and "ROTATION_FINE" in bad.stderr
+    # another score is passed and named, after the fine roll's tag
+    g = str(tmp_path / "g")
+    geo = env | {"OUT": g, "ROTATION_FINE": "1", "ROTATION_SCORE": "geometric"}
+    assert subprocess.run(["bash", str(script)], env=geo, capture_output=True).returncode == 0
+    calls = [c.split() for c in (tmp_path / "calls").read_text().splitlines() if f" -o {g}/" in c]
+    assert [c[c.index("-o") + 1] for c in calls] == [
+        f"{g}/builtin_none_local_fine_geometric",
+        f"{g}/builtin_authors_local_fine_geometric",
+    ]
+    assert all(c[c.index("--rotation-score") + 1] == "geometric" for c in calls)
+    bad = subprocess.run(
+        ["bash", str(script)], env=env | {"ROTATION_SCORE": "best"}, capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "ROTATION_SCORE" in bad.stderr
 
 
 def _first_run_ruler():
