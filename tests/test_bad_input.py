@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import struct
 import zlib
 from pathlib import Path
@@ -505,6 +506,10 @@ def _snapshot(*roots: Path) -> dict[str, tuple[int, int]]:
     return out
 
 
+#: a guard against a hang, not a speed target: a bad input is refused long before this
+HANG_S = 120
+
+
 @pytest.mark.parametrize("argv, code, needle", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_and_leaves_nothing(
     argv, code, needle, broken, tmp_path, capfd, monkeypatch
@@ -514,8 +519,18 @@ def test_bad_input_is_one_line_and_leaves_nothing(
     monkeypatch.chdir(work)  # default outputs (matches.npz, runs/servo, ...) would land here
     args = [a.replace("{b}", str(broken)).replace("{w}", str(work)) for a in argv]
     before = _snapshot(broken, work)
-    with pytest.raises(SystemExit) as e:
-        main(args)
+
+    def hung(*_):  # a reader blocked on a FIFO (or any other wait) fails instead of hanging
+        raise TimeoutError(f"vitvs {' '.join(args)}: no answer in {HANG_S} s")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(HANG_S)
+    try:
+        with pytest.raises(SystemExit) as e:
+            main(args)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
     err = capfd.readouterr().err
     assert e.value.code == code, err
     lines = err.strip().splitlines()

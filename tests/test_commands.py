@@ -251,7 +251,7 @@ def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, 
         record(3, False, 900.0, 90.0, 2.0, 1.0, 1.1, 50, cfg=cfg),  # its own bound stopped it
         record(4, False, 10.0, 4.5, 2.0, 1.0, 1.1, 300, cfg=cfg),  # rotation over 10% of 40
     ]
-    recs[0].update(rolled_start_error_m=0.5, rolled_start_error_deg=40.0)
+    recs[0].update(rolled_start_error_m=0.45, rolled_start_error_deg=40.0)  # not its 0.5 m
     recs[1]["stop_reason"] = recs[4]["stop_reason"] = "max_iterations"
     recs[2].update(initial_error_m=0.8, stop_reason="max_iterations")
     # stopped at the cap by its own bound (2x its 1 cm start), within run 0's 10%
@@ -260,11 +260,12 @@ def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, 
     d = make_run_dir(tmp_path / "row", cfg, recs + [recs[1]], traj=False)  # run 1 twice
     assert ruler.main([str(d)]) == 0
     out = capsys.readouterr().out
-    # per run: 0 and 2; run 0's start (50 mm, 4 deg): 0, 1 and 5; run 3 counted apart
-    assert f"| {d} | 6 | 2 | 3 | 50.0 mm, 4.00 deg | 1 |" in out
+    # per run: 0 and 2; run 0's start (45 mm, 4 deg): 0, 1 and 5; run 3 counted apart
+    assert f"| {d} | 6 | 2 | 3 | 45.0 mm, 4.00 deg | 1 |" in out
     make_run_dir(tmp_path / "shard", cfg, recs[1:3], traj=False)  # no run 0
     assert ruler.main([str(tmp_path / "shard")]) == 0
-    assert "no run 0, so no first start; skipped" in capsys.readouterr().err
+    res = capsys.readouterr()
+    assert "no run 0, so no first start; skipped" in res.err and "shard |" not in res.out
     # an older record without the rolled start: the benchmark's run 0 rolled by its turn,
     # 62.36 cm and 47.36 deg from the goal after the nearest quarter turn (90 deg)
     run0 = {k: v for k, v in recs[0].items() if not k.startswith("rolled")}
@@ -272,8 +273,13 @@ def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, 
     config = json.loads((d / "config.json").read_text())
     t, r = ruler.first_run_start(config, run0)
     assert (round(t, 4), round(r, 2)) == (0.6236, 47.36)
+    run0["rotation"] = {"angle_deg": 90.0, "roll_deg": 95.0}  # the fine roll's, when there
+    assert ruler.first_run_start(config, run0)[1] != pytest.approx(r, abs=1.0)
+    run0["rotation"] = None  # no rotation compensation: the sampled start
+    assert ruler.first_run_start(config, run0) == (0.5, 60.0)
     orb = ServoConfig(method="orb")
     make_run_dir(tmp_path / "orb", orb, [record(0, True, 1, 0.1, 2, 1, 1.1, 300, cfg=orb)])
     assert ruler.main([str(tmp_path / "orb")]) == 0
     assert "not a vitvs row of --protocol authors; skipped" in capsys.readouterr().err
     assert ruler.main([str(tmp_path / "missing")]) == 2
+    assert "missing: not found" in capsys.readouterr().err

@@ -193,7 +193,9 @@ def test_a_row_with_one_converged_run_shows_its_values_without_a_spread(tmp_path
     t = table1(groups, with_paper=False)
     assert "| 2 (1 conv.) | 50.0% | 5.00 | 0.500 | 6.00 | 2.50 | 2.000 | 200 |" in t["md"]
     assert "& 2 & 50.0 & 1 & $5.00$ & $0.500$" in t["tex"]
-    assert "± 0.00" not in precision_table(groups)["md"]
+    prec = precision_table(groups)
+    assert "| 1/2 | 0 | 5.00 | 0.500 | 6.0 | 2.00 | 1 |" in prec["md"]
+    assert csv_rows(prec["csv"])[0]["end_error_mm_std"] == ""
     vs = table1_vs_paper(groups, t["summaries"])
     assert "5.00 / - / -" in vs["md"] and "± 0.00" not in vs["md"]
     # two converged runs get their spread again, but not a column that only one of them has
