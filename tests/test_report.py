@@ -208,6 +208,28 @@ def test_a_row_with_one_converged_run_shows_its_values_without_a_spread(tmp_path
     assert "| 6.0 | 2.00 |" in precision_table(groups)["md"]  # APE cm, length ratio: one value
 
 
+def test_paper_comparison_takes_the_lowest_errors_where_the_records_have_them(tmp_path):
+    # the authors' eval_conv_pose.py reports the lowest errors of the converged runs
+    orb_p = ServoConfig(method="orb", perturb="authors")
+    rows = [(True, 5.0, 0.5, 6.0, 2.5, 2.0, 200), (True, 7.0, 0.7, 6.0, 2.5, 2.0, 200)]
+    recs = make_records(orb_p, rows)
+    recs[0].update(lowest_error_mm=4.0, lowest_error_deg=0.4)
+    recs[1].update(lowest_error_mm=6.0, lowest_error_deg=0.2)
+    make_run_dir(tmp_path / "low", orb_p, recs)
+    groups, _ = groups_of(tmp_path)
+    vs = table1_vs_paper(groups, table1(groups, with_paper=False)["summaries"])
+    line = next(x for x in vs["md"].splitlines() if x.startswith("| orb perturbed"))
+    assert "| 5.00 ± 1.00 / - / - | 0.30 ± 0.10 / - / - |" in line and "final one" not in line
+    assert csv_rows(vs["csv"])[0]["end_error_is"] == "lowest"
+    recs[1].pop("lowest_error_mm")  # one converged run without: the final errors stand
+    make_run_dir(tmp_path / "low", orb_p, recs)
+    groups, _ = groups_of(tmp_path)
+    vs = table1_vs_paper(groups, table1(groups, with_paper=False)["summaries"])
+    assert "| 6.00 ± 1.00 / - / - | 0.60 ± 0.10 / - / - |" in vs["md"]
+    assert "(our end error: the final one)" in vs["md"]
+    assert csv_rows(vs["csv"])[0]["end_error_is"] == "final"
+
+
 def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):
     kw = {"method": "vitvs", "backbone": "dense-sift", "rotation_fine": False}
     coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")

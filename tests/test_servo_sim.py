@@ -391,8 +391,36 @@ def test_the_record_of_a_run_has_the_fields_of_its_schema():
     world = World(load_scene(), cfg)
     rec = run_one(world, 0, start_poses(cfg, 1)[0]).record
     assert isinstance(rec, ServoRunRecord)
-    assert set(rec.to_dict()) == set(ServoRunRecord.required())
-    assert json.loads(json.dumps(rec.to_dict()))["run"] == 0
+    d = rec.to_dict()
+    assert set(d) == set(ServoRunRecord.required()) | {"lowest_error_mm", "lowest_error_deg"}
+    assert json.loads(json.dumps(d))["run"] == 0
+    # the lowest errors after any step: PBVS comes closer at every step, so the last is lowest
+    assert d["lowest_error_mm"] == pytest.approx(d["end_error_mm"])
+    assert d["lowest_error_deg"] == pytest.approx(d["end_error_deg"])
+
+
+def test_lowest_errors_are_the_smallest_after_any_step_each_on_its_own():
+    from vitvs_cli.sim.metrics import run_metrics
+
+    goal = np.eye(4)
+    poses = np.repeat(np.eye(4)[None], 4, axis=0)
+    poses[:, 0, 3] = [0.5, 0.1, 0.02, 0.04]  # the start, then three steps: 20 mm, then 40
+    poses[1, :3, :3] = _rot_z(3.0)  # rotation lowest at the last step, translation at the second
+    poses[2, :3, :3] = _rot_z(2.0)
+    poses[3, :3, :3] = _rot_z(1.0)
+    m = run_metrics(poses, goal, None, "authors")
+    assert m["lowest_error_mm"] == pytest.approx(20.0) and m["end_error_mm"] == pytest.approx(40.0)
+    assert m["lowest_error_deg"] == pytest.approx(1.0)
+    # with a rolled start at index 1 (skip=1) the start's own errors never count
+    assert run_metrics(poses[[0, 2, 1, 3]], goal, None, "authors", skip=1)["lowest_error_mm"] == (
+        pytest.approx(40.0)
+    )
+    assert run_metrics(poses[:1], goal, None, "line")["lowest_error_mm"] is None  # no step
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
 
 # --protocol authors | strict inside the loop --------------------------------------------------

@@ -140,6 +140,10 @@ class ServoRunRecord(Record):
     its roll, before any control step; `--protocol authors` judges convergence against these
     (the authors take the initial errors after find_and_set_best_pose), `strict` against
     initial_error_* (the sampled pose). None (left out) without rotation compensation.
+    lowest_error_mm / _deg: the smallest translation and rotation error (each on its own)
+    after any control step, as the authors' scripts log them and their evaluation reports them
+    as the end error of the converged runs (sim/metrics.run_metrics); None (left out) for a
+    run without a step. Written since 2026-12-21.
     time_per_iteration_ms: stage -> mean milliseconds per iteration (render, control_total,
     physics, recording, and the controller's stages: TIMING_KEYS and their breakdown).
     """
@@ -155,6 +159,8 @@ class ServoRunRecord(Record):
         "refine",
         "rolled_start_error_m",
         "rolled_start_error_deg",
+        "lowest_error_mm",
+        "lowest_error_deg",
     )
     READABLE = (
         "run",
@@ -177,7 +183,12 @@ class ServoRunRecord(Record):
         "length_ratio",
     )
     #: measured only by some runs (no note when absent): each a finite number >= 0 or None
-    SOMETIMES = ("rolled_start_error_m", "rolled_start_error_deg")
+    SOMETIMES = (
+        "rolled_start_error_m",
+        "rolled_start_error_deg",
+        "lowest_error_mm",
+        "lowest_error_deg",
+    )
     #: the MEASURES every run has (a start, a length): never None
     ALWAYS_MEASURED = ("iterations", "initial_error_m", "initial_error_deg")
 
@@ -205,6 +216,8 @@ class ServoRunRecord(Record):
     refine: dict | None = None
     rolled_start_error_m: float | None = None
     rolled_start_error_deg: float | None = None
+    lowest_error_mm: float | None = None
+    lowest_error_deg: float | None = None
 
     @classmethod
     def check_values(cls, path: Path, lineno: int, obj: dict) -> None:

@@ -25,6 +25,7 @@ from ..summary import (
     TARGET_MM,
     csv_num,
     format_table,
+    mean_std,
     mean_std_text,
     median_mean_std,
     precision_summary,
@@ -664,13 +665,15 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     header = ["label", "method", "perturb", "protocol", "poster", "texture_filter", "backbone"]
-    header += ["n", "paper_row", "paper_section", "note"]
+    header += ["n", "paper_row", "paper_section", "note", "end_error_is"]
     for k in COLUMN_KEYS:
         header += [f"{k}_ours_mean", f"{k}_ours_std", f"{k}_paper_mean", f"{k}_paper_std"]
         header += [f"{k}_diff"]
     w.writerow(header)
     for g, row, why in lines:
         ours = measured_cells(summaries[g.label])
+        lowest = _lowest_cells(g)  # the authors' evaluation's end error, where recorded
+        ours.update(lowest)
         f = row_facts(g)
         cells_md, cells_csv = [], []
         for k, _, _ in COLUMNS:
@@ -691,6 +694,8 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
             ]
             cells_csv += [csv_num(diff)]
         paper = row.label if row is not None else why
+        if not lowest:  # the final error: say so beside the row
+            paper += " (our end error: the final one)"
         cells_facts = [f[k] for k in facts]
         md.append(f"| {g.label} | " + " | ".join(cells_facts + [paper] + cells_md) + " |")
         sv = g.servo
@@ -698,6 +703,7 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
             [g.label, sv.get("method"), sv.get("perturb") or ""]
             + cells_facts
             + [row.label if row else "", row.section if row else "", why]
+            + ["lowest" if lowest else "final"]
             + cells_csv
         )
     note = (
@@ -707,10 +713,28 @@ def table1_vs_paper(groups: list[ServoGroup], summaries: dict) -> dict:
         "against the paper's perturbed row) and rotation compensation, for ViT-VS with the "
         "paper's backbone (DINOv2 ViT-S/14). diff = "
         "ours - paper (means), '-' where either side is unknown. Ours: convergence over all runs, "
-        "the rest mean ± std over the converged runs. Fields the logs do not record show as "
+        "the rest mean ± std over the converged runs. End error: the lowest translation and "
+        "rotation error (each on its own) after any step of a converged run, which is what the "
+        "authors' scripts log and their eval_conv_pose.py reports for the converged samples, "
+        "where the run records have it (lowest_error_*, written since 2026-12-21); otherwise "
+        "the final error, said beside the paper row. Fields the logs do not record show as "
         "'-'. " + PAPER_NOTE
     )
     return {"md": "\n".join(md) + "\n\n" + note, "csv": buf.getvalue(), "lines": lines}
+
+
+def _lowest_cells(g: ServoGroup) -> dict[str, tuple[float, float | None]]:
+    """{end_error_mm, end_error_deg: (mean, std)} of the lowest errors of the converged runs
+    when every one of them has them (else {}: the final errors stand)."""
+    conv = [r for r in g.records if r.get("converged")]
+    keys = {"end_error_mm": "lowest_error_mm", "end_error_deg": "lowest_error_deg"}
+    if not conv or any(r.get(v) is None for r in conv for v in keys.values()):
+        return {}
+    out = {}
+    for k, v in keys.items():
+        m, sd = mean_std(r[v] for r in conv)
+        out[k] = (m, sd if np.isfinite(sd) else None)
+    return out
 
 
 def table2_paper_md() -> str:

@@ -106,9 +106,14 @@ def run_metrics(
     index 1 before any control step, so APE starts there to line up with the reference).
     ape_reference "authors": APE and length ratio by authors_ruler over the poses after each
     control step (poses[skip + 1:]); path_length_m stays the whole path.
+    lowest_error_mm / _deg: the smallest translation and the smallest rotation error (each on
+    its own) over the poses after each control step, as the authors' scripts log them
+    (`lowest_position_error`, `lowest_orientation_error`) and their eval_conv_pose.py reports
+    them for the converged runs; None for a run without a step.
     """
     t0, r0 = pose_error(poses[0], T_goal)
     t1, r1 = pose_error(poses[-1], T_goal)
+    stepped = [pose_error(p, T_goal) for p in poses[skip + 1 :]]
     out = {
         "initial_error_m": float(t0),
         "initial_error_deg": float(np.degrees(r0)),
@@ -116,6 +121,8 @@ def run_metrics(
         "end_error_deg": float(np.degrees(r1)),
         "converged": bool(t1 < fraction * t0 and r1 < fraction * r0),
         "path_length_m": path_length(poses),
+        "lowest_error_mm": 1000.0 * float(min(t for t, _ in stepped)) if stepped else None,
+        "lowest_error_deg": float(np.degrees(min(r for _, r in stepped))) if stepped else None,
     }
     tail = poses[skip:]
     if ape_reference == "authors":
