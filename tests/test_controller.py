@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from vitvs_cli.controllers import ViTVS, ViTVSConfig
-from vitvs_cli.errors import ConfigError, ShapeError
+from vitvs_cli.errors import ConfigError, InputFileError, ShapeError
 from vitvs_cli.rotation import rotate_image
 
 CFG = ViTVSConfig(backbone="dense-sift", refine="none")  # the paper's coarse pairs
@@ -356,10 +356,10 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
         Intrinsics.from_json(f)
     for w in ("1e400", "NaN"):  # JSON's inf and NaN: a one-line error, not int()'s traceback
         f.write_text(json.dumps(good).replace("320", w))
-        with pytest.raises(ConfigError, match="width must be a whole number of pixels, got"):
+        with pytest.raises(InputFileError, match="width must be a whole number of pixels, got"):
             Intrinsics.from_json(f)
     f.write_text(json.dumps({**good, "fx": 10**400}))  # an int past float's range
-    with pytest.raises(ConfigError, match="int too large to convert to float"):
+    with pytest.raises(InputFileError, match="int too large to convert to float"):
         Intrinsics.from_json(f)
     f.write_text(json.dumps(good))
     with warnings.catch_warnings():
