@@ -46,6 +46,7 @@ ROWS=${ROWS:-all}
 done
 [ "$ROWS" = classical ] && exit 0
 # the paper's method (--refine none); the default would refine with local
-run vitvs-dense-sift "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift --refine none --no-rotation-fine
+run vitvs-dense-sift "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift --refine none --no-rotation-fine \
+  --rotation-score paper
 run vitvs-dense-sift-norot "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift \
   --refine none --no-rotation-fine --no-rotation-compensation

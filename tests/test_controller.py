@@ -159,22 +159,48 @@ def test_compensate_rotation_uses_the_configured_score(pair, cam, backbone, scor
         assert res.decided and res.angle_deg == 90.0
 
 
-def test_default_rotation_score_is_the_authors_paper_score(pair, cam):
-    """Defaults: the paper score as the authors' benchmark scores (K = 48 pairs drawn with the
+def test_the_paper_score_is_the_authors(pair, cam):
+    """--rotation-score paper as the authors' benchmark scores (K = 48 pairs drawn with the
     controller's seed, quarter turns within the image size): the library's dense form, with
-    which the golden records were made."""
+    which the golden records of the paper's method were made."""
     d, _, _ = pair
-    vs = ViTVS(d, cam, CFG)
-    rc = CFG.rotation
+    cfg = CFG.replace(rotation_score="paper")
+    vs = ViTVS(d, cam, cfg)
+    rc = cfg.rotation
     assert (rc.score, rc.scoring_pairs, rc.keep_quarter_turn_size) == ("paper", 48, True)
     current = rotate_image(d, 90.0)
     res = vs.compensate_rotation(current)
     assert res.score == "paper" and res.angle_deg == -90.0
-    ex = DenseExtractor(vs.extractor.backbone, CFG.beta)
+    ex = DenseExtractor(vs.extractor.backbone, cfg.beta)
     legacy = compensate_rotation(ex, ex.describe([d]), current)
     assert res.scores == legacy.scores
     # K = 0 falls back to the controller's num_pairs
-    assert CFG.replace(rotation_pairs=0).rotation.scoring_pairs == CFG.num_pairs
+    assert cfg.replace(rotation_pairs=0).rotation.scoring_pairs == cfg.num_pairs
+
+
+def test_default_rotation_score_is_geometric_but_in_grasp_sim(pair, cam):
+    """Unless told, the controller and servo-sim's ViT-VS runs score with geometric, grasp-sim
+    with paper; a run that does not compensate records paper (unused, as every stored row of
+    the baselines does), and a row label names a score other than the paper's."""
+    from vitvs_cli.config import GraspConfig, ServoConfig
+
+    d, _, _ = pair
+    assert CFG.rotation_score is None and CFG.rotation.score == "geometric"
+    assert CFG.resolved().rotation_score == "geometric"
+    res = ViTVS(d, cam, CFG).compensate_rotation(rotate_image(d, 90.0))
+    assert res.score == "geometric" and res.angle_deg == -90.0
+    s = ServoConfig(backbone="dense-sift")
+    assert s.controller.rotation_score == "geometric" and "rotation geometric" in s.label
+    paper = ServoConfig(backbone="dense-sift", rotation_score="paper")
+    assert paper.controller.rotation_score == "paper" and "rotation" not in paper.label
+    for other in (ServoConfig(method="orb"), ServoConfig(rotation_compensation=False)):
+        assert other.controller.rotation_score == "paper", other.label
+    assert ServoConfig(method="orb", rotation_score="geometric").controller.rotation_score == (
+        "geometric"
+    )
+    assert GraspConfig(controller=CFG).controller.rotation_score == "paper"
+    told = GraspConfig(controller=CFG.replace(rotation_score="geometric"))
+    assert told.controller.rotation_score == "geometric"
 
 
 def test_featureless_view_is_no_decision(cam, pair):

@@ -2,8 +2,9 @@
 
 tests/data/golden/<case>.jsonl holds the records that servo-sim and grasp-sim wrote for a few
 short runs per method (servo-sim under --protocol strict, plus two --protocol authors cases;
-dense-sift with the paper's method, --refine none --no-rotation-fine, and once with the
-defaults, --refine local and the fine roll; timings and other machine-dependent keys dropped).
+dense-sift with the paper's method, --refine none --no-rotation-fine --rotation-score paper,
+and once with the defaults, --refine local, the fine roll and the geometric score; timings
+and other machine-dependent keys dropped).
 The test re-runs each case through the CLI and compares the records. Every key, string, integer,
 flag and list length must be equal. Floats depend on the machine: the last bits move between
 CPUs and library builds (the SIMD paths of torch, OpenCV and numpy: on an AMD EPYC with AVX2 the
@@ -47,6 +48,7 @@ _AUTHORS += ["--record", "none"]
 #: The paper's method (--refine none, quarter turns only) in the dense-sift cases; "_local": the
 #: defaults (refine local, fine roll).
 _PAPER = ["--backbone", "dense-sift", "--refine", "none", "--no-rotation-fine"]
+_PAPER += ["--rotation-score", "paper"]
 CASES: dict[str, list[str]] = {
     "servo_orb_authors": [*_AUTHORS, "--method", "orb"],
     "servo_dense_sift_authors": [*_AUTHORS, *_PAPER],

@@ -231,7 +231,12 @@ def test_paper_comparison_takes_the_lowest_errors_where_the_records_have_them(tm
 
 
 def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp_path):
-    kw = {"method": "vitvs", "backbone": "dense-sift", "rotation_fine": False}
+    kw = {
+        "method": "vitvs",
+        "backbone": "dense-sift",
+        "rotation_fine": False,
+        "rotation_score": "paper",
+    }
     coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")
     make_run_dir(tmp_path / "coarse", coarse, make_records(coarse))
     recs = make_records(fine)  # the same rows, a refine stage of 2 ms and 2 ms more control
@@ -269,7 +274,12 @@ def test_precision_table_gives_medians_the_target_and_the_cost_of_refinement(tmp
 def test_precision_cost_compares_the_runs_both_rows_have(tmp_path):
     """A coarse row of other starts (another sitting, a longer row) is not the basis: the
     cost is over the runs both rows have."""
-    kw = {"method": "vitvs", "backbone": "dense-sift", "rotation_fine": False}
+    kw = {
+        "method": "vitvs",
+        "backbone": "dense-sift",
+        "rotation_fine": False,
+        "rotation_score": "paper",
+    }
     coarse, fine = ServoConfig(**kw, refine="none"), ServoConfig(**kw, refine="local")
     base = make_records(coarse)[2:]  # runs 2, 3 only: controller 7 and 8 ms
     make_run_dir(tmp_path / "coarse", coarse, base)
@@ -385,8 +395,9 @@ def test_configurations_are_never_averaged_but_seeds_and_copies_merge(tmp_path):
     make_run_dir(tmp_path / "seed1", s1, make_records(s1, ROWS[:3]))  # pooled: seed is a repeat
     make_run_dir(tmp_path / "copy", a08, make_records(a08))  # same runs again: counted once
     groups, notes = groups_of(tmp_path)
-    by = {g.label.replace(" fine roll refine local", ""): g for g in groups}  # the defaults
-    assert all(" fine roll refine local " in g.label for g in groups)
+    defaults = " rotation geometric fine roll refine local"
+    by = {g.label.replace(defaults, ""): g for g in groups}
+    assert all(defaults + " " in g.label for g in groups)
     assert sorted(by) == [
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.5, beta=1)",
         "vitvs [dense-sift] unperturbed [authors, bilinear] (alpha=0.8, beta=1)",

@@ -516,7 +516,7 @@ def test_authors_rotation_compensation_rolls_the_camera_and_renders_each_view():
     from vitvs_cli.rotation import paper_score
     from vitvs_cli.sim.servo_run import ROLL_SCORING_PAIRS, compensate_by_roll
 
-    cfg = ServoConfig(method="vitvs", backbone="dense-sift")
+    cfg = ServoConfig(method="vitvs", backbone="dense-sift", rotation_score="paper")
     world = World(load_scene(), cfg)
     T = world.T_goal @ roll(-90.0)
     T[:3, 3] += [0.04, -0.03, 0.05]

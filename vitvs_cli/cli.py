@@ -90,9 +90,14 @@ RefineOption = Annotated[
     ),
 ]
 RotationScore = Annotated[
-    str,
+    str | None,
     typer.Option(
-        "--rotation-score", help="rotation compensation score: paper, buddies or geometric"
+        "--rotation-score",
+        help="rotation compensation score: paper (the authors' mean similarity), buddies or "
+        "geometric (the share of pairs one similarity transform explains). Default: geometric, "
+        "paper in grasp-sim (measured: README, rotation under Benchmarks); the paper's method "
+        "is paper",
+        show_default=False,
     ),
 ]
 
@@ -104,7 +109,7 @@ RotationFine = Annotated[
         "winner's pairs finds (up to 45 deg; kept with 12 inliers). Default: on with a dense "
         "backbone, off with sift, orb or akaze and in grasp-sim. An extension beyond the "
         "paper, which rolls by quarter turns only (its method: --refine none "
-        "--no-rotation-fine)",
+        "--no-rotation-fine --rotation-score paper)",
     ),
 ]
 

@@ -37,6 +37,17 @@ MAX_ROTATION_ANGLES = 360
 #: `local` won the 100-pose servo-sim comparison of every mode and the grasp-sim one; "none" is
 #: the paper's method).
 DEFAULT_REFINE = "local"
+#: The rotation score unless told (README, "The rotation score"): `geometric`, from 2026-12-21.
+#: On the poster benchmark it converged more runs than the paper's score in all six conditions
+#: measured (dense-sift, the default refinement, 100 poses each) and chose fewer wrong quarter
+#: turns both ways (commands/bench_rotation.py). "paper" (PAPER_ROTATION_SCORE) is the authors'
+#: mean similarity: the paper's method, which table1.sh and refine_rows.sh name.
+DEFAULT_ROTATION_SCORE = "geometric"
+PAPER_ROTATION_SCORE = "paper"
+#: grasp-sim's rotation score unless told: the paper's. Measured on its masked start views
+#: (README, rotation under Benchmarks): 18 wrong quarter turns of 60 against geometric's 29 (a
+#: masked object of a few patches leaves too few pairs for the similarity fit).
+GRASP_ROTATION_SCORE = "paper"
 
 
 #: Controller options added after run records were kept (assets/measured), with the value
@@ -171,7 +182,8 @@ def _positive(x) -> bool:
 class ViTVSConfig(StrictConfig):
     """Everything that changes what the ViT-VS controller does. Defaults are the paper's, but
     for the refinement below the patch grid (`local`) and the fine roll, both on a dense
-    backbone (refine="none", rotation_fine=False is the paper's method)."""
+    backbone, and the rotation score (`geometric`) (refine="none", rotation_fine=False,
+    rotation_score="paper" is the paper's method)."""
 
     config_name = "controller"
 
@@ -200,8 +212,9 @@ class ViTVSConfig(StrictConfig):
     # Rotation compensation (vitvs_cli/rotation.py, issue 16): the score, the margin rule's
     # relative margin (None: the score's rotation.DEFAULT_MARGIN), K of the paper score (48, as
     # the authors' benchmark scores; 0 = num_pairs) and whether quarter turns keep the image
-    # size (None: the score's rotation.DEFAULT_KEEP_SIZE, measured by bench_rotation.py).
-    rotation_score: str = "paper"
+    # size (None: the score's rotation.DEFAULT_KEEP_SIZE, measured by bench_rotation.py). The
+    # score None: DEFAULT_ROTATION_SCORE (score_name says which; grasp-sim: GRASP_ROTATION_SCORE).
+    rotation_score: str | None = None
     rotation_margin: float | None = None
     rotation_pairs: int = 48
     rotation_keep_size: bool | None = None
@@ -282,7 +295,7 @@ class ViTVSConfig(StrictConfig):
         from .rotation import RotationConfig
 
         return RotationConfig(
-            score=self.rotation_score,
+            score=self.score_name,
             angles=self.rotation_angles,
             scoring_pairs=self.rotation_pairs or self.num_pairs,
             margin=self.rotation_margin,
@@ -323,12 +336,19 @@ class ViTVSConfig(StrictConfig):
             return self.rotation_fine
         return default_rotation_fine(self.backbone)
 
+    @property
+    def score_name(self) -> str:
+        """The rotation score that runs: `rotation_score`, or for None DEFAULT_ROTATION_SCORE."""
+        return self.rotation_score if self.rotation_score is not None else DEFAULT_ROTATION_SCORE
+
     def resolved(self) -> Self:
-        """This configuration with the refine mode and the fine roll spelled out (for
-        config.json)."""
-        if self.refine is not None and self.rotation_fine is not None:
+        """This configuration with the refine mode, the fine roll and the rotation score spelled
+        out (for config.json)."""
+        if None not in (self.refine, self.rotation_fine, self.rotation_score):
             return self
-        return self.replace(refine=self.refine_mode, rotation_fine=self.fine_roll)
+        return self.replace(
+            refine=self.refine_mode, rotation_fine=self.fine_roll, rotation_score=self.score_name
+        )
 
     @property
     def match(self):
@@ -532,6 +552,9 @@ class ServoConfig(StrictConfig):
             c = c.replace(refine=c.refine_mode if self.method == "vitvs" else "none")
         if c.rotation_fine is None:  # the default: only where the rotation is compensated
             c = c.replace(rotation_fine=c.fine_roll and self.compensates_rotation)
+        if c.rotation_score is None:  # the default where it is used, else the paper's (unused)
+            score = c.score_name if self.compensates_rotation else PAPER_ROTATION_SCORE
+            c = c.replace(rotation_score=score)
         object.__setattr__(self, "controller", c)
         if self.method != "vitvs" and c.refine != "none":
             raise ConfigError(
@@ -618,8 +641,8 @@ class ServoConfig(StrictConfig):
         c = self.controller
         if self.method == "vitvs":
             s += f" [{c.backbone}]" + ("" if self.rotation_compensation else " no-rot-comp")
-            if self.rotation_compensation and c.rotation_score != ViTVSConfig.rotation_score:
-                s += f" rotation {c.rotation_score}"
+            if self.rotation_compensation and c.score_name != PAPER_ROTATION_SCORE:
+                s += f" rotation {c.score_name}"
             if self.rotation_compensation and c.fine_roll:
                 s += " fine roll"
             if self.rotation_compensation and c.rotation_recheck != ViTVSConfig.rotation_recheck:
@@ -679,6 +702,8 @@ class GraspConfig(StrictConfig):
         c = self.controller
         if c.rotation_fine is None:  # grasp-sim's default: off (GRASP_ROTATION_FINE)
             c = c.replace(rotation_fine=GRASP_ROTATION_FINE and self.rotation_compensation)
+        if c.rotation_score is None:  # grasp-sim's default: the paper's (GRASP_ROTATION_SCORE)
+            c = c.replace(rotation_score=GRASP_ROTATION_SCORE)
         object.__setattr__(self, "controller", c.resolved())
 
     @classmethod

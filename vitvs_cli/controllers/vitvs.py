@@ -11,8 +11,8 @@ The desired view is described once. Each step draws its K pairs from a generator
 Dense backbones (DINOv2, dense-sift) use best-buddy matching, refined below the patch grid by
 `config.refine_mode` (`local` unless told; "none" is the paper's method; vitvs_cli/refine.py);
 "sift", "orb" and "akaze" run the classical sparse baselines through the same control law.
-Rotation compensation scores the candidate angles with `config.rotation_score` through one loop
-for both kinds (rotation.compensate_rotation).
+Rotation compensation scores the candidate angles with `config.score_name` (`rotation_score`;
+geometric unless told) through one loop for both kinds (rotation.compensate_rotation).
 ViTVS implements the Controller protocol of vitvs_cli/controllers/base.py.
 """
 

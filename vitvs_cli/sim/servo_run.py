@@ -227,8 +227,8 @@ def compensate_by_roll(world: World, renderer: PosterRenderer, T: np.ndarray, se
     rotation.RotationResult."""
     from ..rotation import compensate_rotation
 
-    # the controller's --rotation-score (paper by default: K = 48 and, as the authors, no
-    # fallback angles); the other scores keep their margin rule, on rendered rolls too
+    # the controller's --rotation-score (geometric by default; with paper: K = 48 and, as the
+    # authors, no fallback angles); the other scores keep their margin rule, on rendered rolls
     config = replace(world.cfg.controller.rotation, seed=int(seed))
     if config.score == "paper":
         config = replace(config, scoring_pairs=ROLL_SCORING_PAIRS, fallback_angles=0)
