@@ -45,7 +45,8 @@ ROWS=${ROWS:-all}
   run "$m-clipped" "$n" --method "$m" --perturb clipped
 done
 [ "$ROWS" = classical ] && exit 0
-# the paper's method (--refine none); the default would refine with local
+# the paper's method (--refine none --no-rotation-fine --rotation-score paper); the defaults
+# would refine with local, roll finely and score the turn with geometric
 run vitvs-dense-sift "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift --refine none --no-rotation-fine \
   --rotation-score paper
 run vitvs-dense-sift-norot "${VITVS_POSES:-30}" --method vitvs --backbone dense-sift \

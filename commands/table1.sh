@@ -5,7 +5,7 @@
 #     [CONDITIONS="none authors clipped"] bash commands/table1.sh [servo-sim options]
 # Methods (METHODS, default all): pbvs (the ideal reference; unperturbed only: it does not look
 # at the poster), dvs, sift, orb, akaze, and vitvs (DINOv2 ViT-S/14, the paper's method: --refine
-# none) when its weights are there: $WEIGHTS, or the
+# none --no-rotation-fine --rotation-score paper) when its weights are there: $WEIGHTS, or the
 # torch hub cache (`vitvs weights where`). Without them the vitvs rows are skipped, saying so;
 # nothing is downloaded. Conditions (CONDITIONS, default "none $PERTURB"): none = unperturbed,
 # authors / clipped = --perturb MODE. Each configuration gets its own run directory

@@ -184,6 +184,28 @@ def test_table1_vitvs_rows_are_the_papers_method_when_weights_are_found(tmp_path
         assert c[c.index("--rotation-score") + 1] == "paper"
 
 
+def test_photo_rows_vitvs_rows_are_the_papers_method(tmp_path):
+    """Both dense-sift rows name every option of the paper's method, so a stored row resumes
+    whatever the defaults are (the fine roll, the geometric score)."""
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "commands" / "photo_rows.sh"
+    poster = tmp_path / "poster.png"
+    poster.write_bytes(b"")  # never read: the fake vitvs only logs its arguments
+    env = {"PATH": "/usr/bin:/bin", "VITVS": str(_fake_vitvs(tmp_path)), "ROWS": "vitvs"}
+    env |= {"OUT": str(tmp_path / "o"), "POSTER": str(poster)}
+    done = subprocess.run(["bash", str(script)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    rows = [c.split() for c in (tmp_path / "calls").read_text().splitlines()]
+    assert [c[c.index("-o") + 1].rsplit("/", 1)[1] for c in rows] == [
+        "vitvs-dense-sift-authors-bilinear",
+        "vitvs-dense-sift-norot-authors-bilinear",
+    ]
+    assert all(c[c.index("--refine") + 1] == "none" and "--no-rotation-fine" in c for c in rows)
+    assert rows[0][rows[0].index("--rotation-score") + 1] == "paper"
+    assert "--no-rotation-compensation" in rows[1]  # no turn is scored: config says paper
+
+
 def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path):
     import subprocess
 

@@ -45,10 +45,11 @@ _SERVO = [
 #: --protocol authors: no stop before iteration 300, so one pose each at the 300 limit.
 _AUTHORS = ["servo-sim", "--protocol", "authors", "--poses", "1", "--max-iterations", "300"]
 _AUTHORS += ["--record", "none"]
-#: The paper's method (--refine none, quarter turns only) in the dense-sift cases; "_local": the
-#: defaults (refine local, fine roll).
-_PAPER = ["--backbone", "dense-sift", "--refine", "none", "--no-rotation-fine"]
-_PAPER += ["--rotation-score", "paper"]
+#: The paper's method (--refine none, quarter turns only, the paper's score) in the dense-sift
+#: cases; "_local": the defaults (refine local, fine roll, the geometric score). grasp-sim's
+#: case leaves the score out: its default is the paper's (GRASP_ROTATION_SCORE).
+_GRASP_PAPER = ["--backbone", "dense-sift", "--refine", "none", "--no-rotation-fine"]
+_PAPER = [*_GRASP_PAPER, "--rotation-score", "paper"]
 CASES: dict[str, list[str]] = {
     "servo_orb_authors": [*_AUTHORS, "--method", "orb"],
     "servo_dense_sift_authors": [*_AUTHORS, *_PAPER],
@@ -63,7 +64,7 @@ CASES: dict[str, list[str]] = {
     "servo_pbvs": [*_SERVO, "--method", "pbvs"],
     "grasp_dense_sift": [
         "grasp-sim",
-        *_PAPER,
+        *_GRASP_PAPER,
         "--trials",
         "1",
         "--categories",

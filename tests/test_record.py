@@ -102,10 +102,10 @@ def make_match(path):
     return record_match(path, _image(1), _image(2, 140, 100), _corr(5, w=140, h=100), "{}")
 
 
-def make_rotate(path):
+def make_rotate(path, score="paper"):
     angles = [0.0, 90.0, 180.0, -90.0]
     scores = {0.0: 0.5, 90.0: 0.8, 180.0: 0.4, -90.0: 0.45}
-    res = RotationResult(90.0, scores, {a: _corr(int(a) + 200) for a in angles})
+    res = RotationResult(90.0, scores, {a: _corr(int(a) + 200) for a in angles}, score=score)
     return record_rotation(path, _image(1), {a: _image(int(a) + 300) for a in angles}, res)
 
 
@@ -227,6 +227,19 @@ def test_rotate_stores_the_desired_image_once_and_charts_scores(tmp_path):
         (_, pts), *_ = read_rows(path, f"/rotation/angle_{a}/current/points", "Points2D:positions")
         assert _inside(pts, (W, H))
     assert len(vals) == 4
+    assert "mean similarity by angle (green: chosen 90 deg)" in names
+
+
+def test_rotate_recording_names_the_score_it_charts(tmp_path):
+    """The chart and the score list say what was scored (geometric is rotate's default)."""
+    path = make_rotate(tmp_path / "g.rrd", score="geometric")
+    names = [v.get("name", "") for v in read_blueprint(path)["views"]]
+    assert "consistent-pair share by angle (green: chosen 90 deg)" in names
+    assert not any("mean similarity" in n for n in names)
+    (_, text), *_ = read_rows(path, "/rotation/scores", "TextDocument:text")
+    doc = str(text)
+    assert "score geometric" in doc and "90 deg: consistent-pair share 0.8000" in doc
+    assert "mean similarity" not in doc
 
 
 @pytest.mark.parametrize("kind", ["servo", "grasp"])

@@ -122,12 +122,33 @@ def test_table2_quoted_equals_the_transcribed_table():
             {"method": "vitvs", "backbone": "dinov2_vits14", "rotation_compensation": False},
             "ViT-VS, no rotation compensation, unperturbed",
         ),
+        (  # without compensation neither the score nor the fine roll runs
+            {
+                **{"method": "vitvs", "backbone": "dinov2_vits14", "rotation_score": "geometric"},
+                "rotation_compensation": False,
+            },
+            "ViT-VS, no rotation compensation, unperturbed",
+        ),
+        (
+            {
+                "method": "vitvs",
+                "backbone": "dinov2_vits14",
+                "rotation_score": "paper",
+                "rotation_fine": False,
+                "refine": "none",
+            },
+            "ViT-VS, unperturbed",
+        ),
     ],
 )
 def test_a_measured_row_lines_up_with_its_paper_row(servo, expected):
     row, why = paper_match(servo)
     assert row is not None and why == ""
     assert row.label == expected + SUFFIX
+
+
+#: servo-sim's DINOv2 row as it runs today unless told otherwise about rotation
+_DINO = {"method": "vitvs", "backbone": "dinov2_vits14", "refine": "none"}
 
 
 @pytest.mark.parametrize(
@@ -137,6 +158,8 @@ def test_a_measured_row_lines_up_with_its_paper_row(servo, expected):
         ({"method": "vitvs", "backbone": "dinov2_vits14", "refine": "photometric"}, "refine"),
         ({"method": "pbvs"}, "ideal PBVS"),
         ({"method": "dvs", "perturb": "authors"}, "dvs, perturbed"),
+        ({**_DINO, "rotation_score": "geometric"}, "rotation score geometric"),
+        ({**_DINO, "rotation_score": "paper", "rotation_fine": True}, "fine roll"),
     ],
 )
 def test_rows_without_a_paper_counterpart_say_so(servo, why):
@@ -207,7 +230,14 @@ def test_row_facts_read_the_servo_then_the_scene_section_and_dash_what_is_missin
 
 
 def test_measured_perturbed_row_diff_against_quoted_end_error(tmp_path):
-    vit = ServoConfig(method="vitvs", backbone="dinov2_vits14", perturb="authors", refine="none")
+    vit = ServoConfig(
+        method="vitvs",
+        backbone="dinov2_vits14",
+        perturb="authors",
+        refine="none",
+        rotation_fine=False,
+        rotation_score="paper",
+    )  # the paper's method
     _dir_with(tmp_path, "v", vit)
     groups, _ = groups_of(tmp_path)
     t = table1_vs_paper(groups, {g.label: summarize(g.records) for g in groups})

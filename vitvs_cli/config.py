@@ -1,7 +1,7 @@
 """Every option of vitvs in one place: frozen, typed dataclasses, cheap to import.
 
     ViTVSConfig   the controller (features, matching, control law); the paper's defaults but
-                  the refinement and the fine roll
+                  the refinement, the fine roll and the rotation score
     DvsConfig     the photometric baseline (vitvs_cli.controllers.dvs)
     ServoConfig   a servo-sim batch: the method, a nested ViTVSConfig, loop and stop rules
     GraspConfig   a grasp-sim batch: a nested ViTVSConfig (from the scene file), masks, renderer
@@ -37,7 +37,8 @@ MAX_ROTATION_ANGLES = 360
 #: `local` won the 100-pose servo-sim comparison of every mode and the grasp-sim one; "none" is
 #: the paper's method).
 DEFAULT_REFINE = "local"
-#: The rotation score unless told (README, "The rotation score"): `geometric`, from 2026-12-21.
+#: The rotation score unless told (README, the rotation-score rows under "Measured here"):
+#: `geometric`, from 2026-12-21.
 #: On the poster benchmark it converged more runs than the paper's score in all six conditions
 #: measured (dense-sift, the default refinement, 100 poses each) and chose fewer wrong quarter
 #: turns both ways (commands/bench_rotation.py). "paper" (PAPER_ROTATION_SCORE) is the authors'
@@ -221,8 +222,9 @@ class ViTVSConfig(StrictConfig):
     # The fine roll (rotation.RotationConfig.fine): after the quarter turn, roll by the
     # residual a similarity fit of the winner's pairs finds (up to 45 deg). An extension beyond
     # the paper (it rolls by quarter turns only; its method is refine="none" with
-    # rotation_fine=False). None: the backbone's default (default_rotation_fine; fine_roll says
-    # which), on for a dense backbone from 2026-12-20 (README, "The fine roll").
+    # rotation_fine=False and rotation_score="paper"). None: the backbone's default
+    # (default_rotation_fine; fine_roll says which), on for a dense backbone from 2026-12-20
+    # (README, "The fine roll").
     rotation_fine: bool | None = None
     # The simulators' re-check of the roll once the feature error stops falling (issue 16;
     # rotation.RecheckConfig): "off", "margin" (only when the initial margin rule fired) or

@@ -266,7 +266,17 @@ def _angle_tag(a: float) -> str:
     return f"angle_{a:g}".replace("-", "m")
 
 
-def rotation_blueprint(desired_shape, current_shapes: dict, best: float) -> rrb.Blueprint:
+#: what each rotation score measures, for the chart and the score list of `rotate --rrd`
+SCORE_TITLES = {
+    "paper": "mean similarity",
+    "buddies": "best-buddy share",
+    "geometric": "consistent-pair share",
+}
+
+
+def rotation_blueprint(
+    desired_shape, current_shapes: dict, best: float, score: str = "paper"
+) -> rrb.Blueprint:
     """One cell (<= 4 angles: a grid; more: tabs) per candidate angle, scores as bars and text.
 
     current_shapes: {angle: shape of the rotated current image}."""
@@ -297,7 +307,7 @@ def rotation_blueprint(desired_shape, current_shapes: dict, best: float) -> rrb.
             views,
             rrb.Vertical(
                 rrb.BarChartView(
-                    name=f"mean similarity by angle (green: chosen {best:g} deg)",
+                    name=f"{SCORE_TITLES.get(score, score)} by angle (green: chosen {best:g} deg)",
                     origin="/rotation/chart",
                     plot_legend=rrb.PlotLegend(visible=False),
                 ),
@@ -315,7 +325,7 @@ def record_rotation(path, desired, rotated: dict, result) -> Path:
     The desired image is stored once (PNG); each rotated current image once (JPEG: it has
     already been resampled)."""
     shapes = {a: im.shape for a, im in rotated.items()}
-    bp = rotation_blueprint(desired.shape, shapes, result.angle_deg)
+    bp = rotation_blueprint(desired.shape, shapes, result.angle_deg, result.score)
     with Recording(path, APP_IDS["rotate"], blueprint=bp) as r:
         r.set_step(0)
         r.image("rotation/desired/image", desired, static=True)
@@ -344,8 +354,9 @@ def record_rotation(path, desired, rotated: dict, result) -> Path:
             "rotation/chart/chosen",
             rr.BarChart(chosen, abscissa=order, widths=widths, color=list(GOAL_COLOR)),
         )
-        lines = [f"**best angle: {result.angle_deg:g} deg**", ""] + [
-            f"- {a:g} deg: mean similarity {s:.4f} ({len(result.matches[a])} pairs)"
+        title = SCORE_TITLES.get(result.score, result.score)
+        lines = [f"**best angle: {result.angle_deg:g} deg**, score {result.score}", ""] + [
+            f"- {a:g} deg: {title} {s:.4f} ({len(result.matches[a])} pairs)"
             for a, s in result.scores.items()
         ]
         lines += ["", "Rotated current images are stored as JPEG (lossy)."]

@@ -12,8 +12,9 @@ APE (cm, deg), trajectory length ratio; the paper's section headers split its ro
 
 Matching a measured row to a paper row (`paper_match`): same method, same perturbation
 (unperturbed vs any perturbation mode), same rotation compensation, and for ViT-VS the paper's
-backbone (dinov2_vits14). dense-sift, refine modes, other backbones and our ideal PBVS have no
-counterpart in the paper; `paper_match` says why.
+backbone (dinov2_vits14), its rotation score and no fine roll. dense-sift, refine modes, other
+backbones and rotation scores, the fine roll and our ideal PBVS have no counterpart in the
+paper; `paper_match` says why.
 """
 
 from __future__ import annotations
@@ -211,6 +212,12 @@ def paper_match(servo: dict) -> tuple[PaperRow | None, str]:
         )
     perturbed = bool(servo.get("perturb"))
     rot = bool(servo.get("rotation_compensation", True)) if method == "vitvs" else True
+    if method == "vitvs" and rot:  # the paper rolls by quarter turns chosen by its own score
+        score = servo.get("rotation_score")
+        if score not in (None, "paper"):
+            return None, f"no paper counterpart (rotation score {score}; paper: mean similarity)"
+        if servo.get("rotation_fine"):
+            return None, "no paper counterpart (fine roll; paper: quarter turns only)"
     for r in PAPER_TABLE1:
         if r.method == method and r.perturbed == perturbed and r.rotation_compensation == rot:
             return r, ""

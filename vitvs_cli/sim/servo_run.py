@@ -218,11 +218,11 @@ class RolledViews:
 def compensate_by_roll(world: World, renderer: PosterRenderer, T: np.ndarray, seed: int):
     """Rotation compensation as the authors run it (vitvs_v2.py find_and_set_best_pose): roll
     the camera T by each candidate angle about its optical axis, render that view, and score
-    its pairs with the controller's rotation score -- by default rotation.py's "paper" score at
-    K = ROLL_SCORING_PAIRS (the mean similarity of K pairs drawn as the controller draws them,
-    from default_rng(seed), the same seed for every angle); the highest wins. For "paper" no
-    fallback angles: with no usable candidate, or an exact
-    tie, the result is undecided and the pose is kept (angle 0; the authors keep the initial
+    its pairs with the controller's rotation score (geometric unless told); with "paper" (the
+    authors' score) at K = ROLL_SCORING_PAIRS (the mean similarity of K pairs drawn as the
+    controller draws them, from default_rng(seed), the same seed for every angle); the highest
+    wins. For "paper" no fallback angles: with no usable candidate, or an exact tie, the result
+    is undecided and the pose is kept (angle 0; the authors keep the initial
     pose when every angle fails, and give a tie to the first angle). Returns a
     rotation.RotationResult."""
     from ..rotation import compensate_rotation
