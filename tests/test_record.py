@@ -102,9 +102,10 @@ def make_match(path):
     return record_match(path, _image(1), _image(2, 140, 100), _corr(5, w=140, h=100), "{}")
 
 
-def make_rotate(path, score="paper"):
+def make_rotate(path, score="paper", unscored=()):
     angles = [0.0, 90.0, 180.0, -90.0]
     scores = {0.0: 0.5, 90.0: 0.8, 180.0: 0.4, -90.0: 0.45}
+    scores |= {a: float("-inf") for a in unscored}
     res = RotationResult(90.0, scores, {a: _corr(int(a) + 200) for a in angles}, score=score)
     return record_rotation(path, _image(1), {a: _image(int(a) + 300) for a in angles}, res)
 
@@ -232,14 +233,21 @@ def test_rotate_stores_the_desired_image_once_and_charts_scores(tmp_path):
 
 def test_rotate_recording_names_the_score_it_charts(tmp_path):
     """The chart and the score list say what was scored (geometric is rotate's default)."""
-    path = make_rotate(tmp_path / "g.rrd", score="geometric")
+    path = make_rotate(tmp_path / "g.rrd", score="geometric", unscored=(180.0,))
     names = [v.get("name", "") for v in read_blueprint(path)["views"]]
     assert "consistent-pair share by angle (green: chosen 90 deg)" in names
     assert not any("mean similarity" in n for n in names)
     (_, text), *_ = read_rows(path, "/rotation/scores", "TextDocument:text")
     doc = str(text)
     assert "score geometric" in doc and "90 deg: consistent-pair share 0.8000" in doc
-    assert "mean similarity" not in doc
+    assert "mean similarity" not in doc and "inf" not in doc  # no made-up number
+    assert "180 deg: not scored (" in doc
+    # the viewer draws each bar from its abscissa on: abscissae are shifted by half a width so
+    # that each bar is centred on its angle (-90, 0, 90, 180; width 0.8 x 90)
+    (_, x), *_ = read_rows(path, "/rotation/chart/scores", "BarChart:abscissa")
+    (_, w), *_ = read_rows(path, "/rotation/chart/scores", "BarChart:widths")
+    centres = np.asarray(x[0]["buffer"], float) + np.asarray(w, float).ravel() / 2
+    np.testing.assert_allclose(centres, [-90.0, 0.0, 90.0, 180.0])
 
 
 @pytest.mark.parametrize("kind", ["servo", "grasp"])

@@ -346,6 +346,7 @@ def record_rotation(path, desired, rotated: dict, result) -> Path:
         chosen = np.where(np.array(order) == result.angle_deg, vals, 0.0)
         width = 0.8 * min(np.diff(order)) if len(order) > 1 else 1.0
         widths = [width] * len(order)
+        order = [a - width / 2 for a in order]  # the viewer draws a bar from its abscissa on
         r.rec.log(
             "rotation/chart/scores",
             rr.BarChart(vals, abscissa=order, widths=widths, color=[150, 150, 150]),
@@ -357,6 +358,8 @@ def record_rotation(path, desired, rotated: dict, result) -> Path:
         title = SCORE_TITLES.get(result.score, result.score)
         lines = [f"**best angle: {result.angle_deg:g} deg**, score {result.score}", ""] + [
             f"- {a:g} deg: {title} {s:.4f} ({len(result.matches[a])} pairs)"
+            if np.isfinite(s)
+            else f"- {a:g} deg: not scored ({len(result.matches[a])} pairs)"
             for a, s in result.scores.items()
         ]
         lines += ["", "Rotated current images are stored as JPEG (lossy)."]
