@@ -59,18 +59,14 @@ def make_recordings(d: Path, kinds=("match", "rotate", "servo", "grasp")) -> dic
 
 
 def _servo(path: Path) -> Path:
-    from vitvs_cli.record import ServoRecording
-    from vitvs_cli.sim.scene import load_scene
-    from vitvs_cli.sim.servo_run import ServoConfig, World, run_one, start_poses
-
-    # servo: the library's own run, recorded and finished (summary, PBVS reference)
-    cfg = ServoConfig(method="orb")
-    world = World(load_scene(), cfg)
-    rec = ServoRecording(path, world.scene, world.texture, world.desired.rgb, world.T_goal)
-    res = run_one(world, 0, start_poses(cfg, 1)[0], rec)
-    rec.finish(res.record, res.arrays)
-    rec.close()
-    return path
+    # servo: pose 0 of the paper's set through the CLI, as a user records it (ORB, defaults)
+    d = path.with_suffix("")
+    shutil.rmtree(d, ignore_errors=True)  # servo-sim would skip a run already done
+    _cli(
+        "servo-sim", "--method", "orb", "--poses", "1", "--record", "all", "--no-progress",
+        "-o", str(d),
+    )  # fmt: skip
+    return next((d / "rrd").glob("*.rrd"))  # the one run
 
 
 def _grasp(d: Path) -> Path:

@@ -305,3 +305,18 @@ def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, 
     assert "not a vitvs row of --protocol authors; skipped" in capsys.readouterr().err
     assert ruler.main([str(tmp_path / "missing")]) == 2
     assert "missing: not found" in capsys.readouterr().err
+
+
+def test_screenshots_script_makes_the_recordings_it_shoots(tmp_path):
+    """commands/screenshots.py builds its recordings through the CLI (the viewer part needs
+    Vulkan and is not run here); the servo and grasp kinds take minutes and are left out."""
+    from vitvs_cli.record import read_entities
+
+    path = Path(__file__).resolve().parents[1] / "commands" / "screenshots.py"
+    spec = importlib.util.spec_from_file_location("screenshots", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.make_recordings(tmp_path, ("match", "rotate"))
+    assert sorted(out) == ["match", "rotate"]
+    assert "/match/desired/image" in read_entities(out["match"])
+    assert "/rotation/chart/scores" in read_entities(out["rotate"])
