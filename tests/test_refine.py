@@ -511,6 +511,8 @@ def test_match_reports_the_refine_status_and_the_gain_on_the_builtin_pair(tmp_pa
     none, local = docs["none"], docs["local"]
     assert none["refine"]["status"] == "off" and "ground_truth_coarse" not in none
     assert local["refine"]["status"] == "refined" and "refine local: refined" in out
+    n, c = len(local["current_px"]), local["refine"]["coarse_pairs"]
+    assert f"{n} pairs (refined from {c} coarse pairs of {none['candidates']} candidates)" in out
     # the coarse pairs of the refined run are the unrefined run's pairs (same seed)
     assert local["ground_truth_coarse"] == none["ground_truth"]
     assert local["ground_truth"]["median_px"] < 0.5 * none["ground_truth"]["median_px"]

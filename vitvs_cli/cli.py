@@ -559,7 +559,13 @@ def match(
         text = dumps(summary, indent=2)
         writers.append((rrd, lambda: record_match(rrd, d_img, c_img, corr, text)))
     written = _write_all(writers)
-    msg = f"{len(corr)} pairs ({corr.candidates} candidates)"
+    if ref.coarse is not corr:  # refined: of how many coarse pairs, drawn from how many
+        msg = (
+            f"{len(corr)} pairs (refined from {len(ref.coarse)} coarse pairs of "
+            f"{ref.coarse.candidates} candidates)"
+        )
+    else:
+        msg = f"{len(corr)} pairs ({corr.candidates} candidates)"
     if len(corr):
         msg += f", mean similarity {corr.mean_similarity:.3f}"
     if cfg.refine_mode != "none":
