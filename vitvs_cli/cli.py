@@ -93,6 +93,7 @@ RotationScore = Annotated[
     str | None,
     typer.Option(
         "--rotation-score",
+        metavar="SCORE",
         help="rotation compensation score: paper (the authors' mean similarity), buddies or "
         "geometric (the share of pairs one similarity transform explains). Default: geometric, "
         "paper in grasp-sim (measured: README, rotation under Benchmarks); the paper's method "
