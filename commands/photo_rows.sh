@@ -6,7 +6,8 @@
 #   POSTER=photo.png OUT=runs/photo WORKERS=2 bash commands/photo_rows.sh
 #
 # Without POSTER it uses scikit-image's public-domain `coffee` sample photo (needs
-# `pip install scikit-image`; the image is written to $OUT/poster_coffee.png, not committed).
+# `.venv/bin/pip install -e '.[photo]'`; commands/coffee_poster.py writes it to
+# $OUT/poster_coffee.png, not committed).
 # Pose counts per row (defaults sized for a 2-core machine): ORB_POSES=100 AKAZE_POSES=50
 # SIFT_POSES=30 VITVS_POSES=30; ROWS=all|classical|vitvs picks the rows. DINOv2 rows are left
 # to commands/table1.sh. PROTOCOL=authors|strict (default authors) and FILTER=bilinear|mipmap
@@ -22,10 +23,7 @@ FILTER=${FILTER:-bilinear}
 mkdir -p "$OUT"
 if [ -z "${POSTER:-}" ]; then
   POSTER="$OUT/poster_coffee.png"
-  .venv/bin/python - "$POSTER" <<'PY'
-import sys, cv2, skimage.data
-cv2.imwrite(sys.argv[1], skimage.data.coffee()[:, :, ::-1])
-PY
+  .venv/bin/python commands/coffee_poster.py "$POSTER"
 fi
 run() {  # run NAME POSES ARGS...
   local name=$1 n=$2; shift 2

@@ -11,7 +11,8 @@
 #   bash commands/refine_rows.sh [more servo-sim options]
 #
 # POSTERS: "builtin" (the procedural poster), "coffee" (scikit-image's public-domain photo,
-# needs `pip install scikit-image`; written to $OUT/poster_coffee.png) or an image file.
+# needs `.venv/bin/pip install -e '.[photo]'`; written to $OUT/poster_coffee.png by
+# commands/coffee_poster.py) or an image file.
 # Each row has its own run directory $OUT/<poster>_<perturb>_<mode>; running again resumes
 # (finished runs are skipped), so POSES can grow from one sitting to the next; ROTATION_FINE=1
 # adds --rotation-fine and "_fine" to each directory name; ROTATION_SCORE (paper, buddies,
@@ -51,10 +52,7 @@ for poster in $POSTERS; do
   name=$poster
   if [ "$poster" = coffee ]; then
     file="$OUT/poster_coffee.png"
-    [ -f "$file" ] || .venv/bin/python - "$file" <<'PY'
-import sys, cv2, skimage.data
-cv2.imwrite(sys.argv[1], skimage.data.coffee()[:, :, ::-1])
-PY
+    .venv/bin/python commands/coffee_poster.py "$file"
     poster_opts=(--poster "$file")
   elif [ "$poster" != builtin ]; then
     [ -f "$poster" ] || { echo "refine_rows: poster $poster: no such file" >&2; exit 2; }

@@ -320,3 +320,39 @@ def test_screenshots_script_makes_the_recordings_it_shoots(tmp_path):
     assert sorted(out) == ["match", "rotate"]
     assert "/match/desired/image" in read_entities(out["match"])
     assert "/rotation/chart/scores" in read_entities(out["rotate"])
+
+
+def _coffee_poster():
+    spec = importlib.util.spec_from_file_location(
+        "coffee_poster", Path(__file__).resolve().parents[1] / "commands" / "coffee_poster.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_coffee_poster_without_scikit_image_says_how_to_get_it(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "skimage", None)  # import fails as if not installed
+    monkeypatch.setitem(sys.modules, "skimage.data", None)
+    out = tmp_path / "poster_coffee.png"
+    assert _coffee_poster().main([str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "[photo]" in err and "scikit-image" in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_coffee_poster_writes_the_photo_once(tmp_path):
+    pytest.importorskip("skimage")
+    import cv2
+
+    out = tmp_path / "sub" / "poster_coffee.png"
+    mod = _coffee_poster()
+    assert mod.main([str(out)]) == 0
+    img = cv2.imread(str(out))
+    assert img.shape == (400, 600, 3) and img.std() > 10
+    before = out.stat().st_mtime_ns
+    assert mod.main([str(out)]) == 0 and out.stat().st_mtime_ns == before  # kept as it is
+    assert sorted(p.name for p in out.parent.iterdir()) == ["poster_coffee.png"]
+    assert mod.main([]) == 2
