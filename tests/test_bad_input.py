@@ -170,6 +170,35 @@ def broken(tmp_path_factory, pair):
     (b / "timing_nan" / "frame_rate.jsonl").write_text(
         json.dumps({**timing, "control_loop_ms": {"median": float("nan")}}) + "\n"
     )
+    (b / "timing_str").mkdir()
+    (b / "timing_str" / "frame_rate.jsonl").write_text(
+        json.dumps({**timing, "input_size": "448", "control_loop_ms": {"median": 9.0}}) + "\n"
+    )
+    # numbers and nesting a parser refuses with other errors than its decode error
+    digits = "9" * 5000  # over Python's 4300-digit limit of int("...")
+    (b / "K_bigint.json").write_text(json.dumps(k).replace('"width": 320', f'"width": {digits}'))
+    (b / "scene_bigint.toml").write_text(_replace_key(scene, "width", digits))
+    for name in ("bigint", "deep", "bigdeg", "rotstr", "scenestr"):
+        shutil.copytree(base, b / name)
+    line = (base / "runs.jsonl").read_text()
+    assert f'"iterations": {rec["iterations"]},' in line
+    line = line.replace(f'"iterations": {rec["iterations"]},', f'"iterations": {digits},')
+    (b / "bigint" / "runs.jsonl").write_text(line)
+    (b / "deep" / "config.json").write_text("[" * 100_000 + "]" * 100_000)
+    _write_records(b / "bigdeg", [{**rec, "initial_error_deg": 1e300}])
+    _write_records(b / "rotstr", [{**rec, "rotation": "x"}])
+    cfg_s = json.loads((base / "config.json").read_text())
+    cfg_s["scene"]["poster_width_m"] = "wide"
+    (b / "scenestr" / "config.json").write_text(json.dumps(cfg_s))
+    (b / "trial_task_list").mkdir()
+    (b / "trial_task_list" / "trials.jsonl").write_text(
+        json.dumps({**trial, "task": ["grasp"]}) + "\n"
+    )
+    (b / "grasp_kind_list").mkdir()
+    (b / "grasp_kind_list" / "trials.jsonl").write_text(json.dumps(trial) + "\n")
+    (b / "grasp_kind_list" / "config.json").write_text(
+        json.dumps({"grasp_sim": {"seed": 0}, "scene": {"kind": ["grasp"]}, "objects": {}})
+    )
     return b
 
 
@@ -493,6 +522,41 @@ CASES = [
     # a gain or dt that overflows the motion: one line, not numpy's SVD error
     ("servo-gain-overflow", [*PBVS, "--gain", "1e308", "-o", "{w}/s"], 2, "non-finite camera"),
     ("servo-dt-overflow", [*PBVS, "--dt", "1e308", "-o", "{w}/s"], 2, "lower the gain or dt"),
+    ("servo-dt-inf", [*PBVS, "--dt", "inf", "-o", "{w}/s"], 2, "dt must be a finite number"),
+    (
+        "servo-settle-inf",
+        [*PBVS, "--settle-velocity", "inf", "-o", "{w}/s"],
+        2,
+        "settle-velocity must be a finite number",
+    ),
+    (
+        "servo-scene-bigint",
+        [*PBVS, "--scene", "{b}/scene_bigint.toml", "-o", "{w}/s"],
+        2,
+        "scene_bigint.toml: not valid TOML (a number with too many digits)",
+    ),
+    (  # more poses into a directory with a bad line: refused before config.json grows
+        "servo-resume-bad-line",
+        [*PBVS[:5], "--poses", "2", *PBVS[7:], "-o", "{b}/garbage"],
+        2,
+        "line 2 is not valid JSON",
+    ),
+    (
+        "match-K-bigint",
+        ["match", *SIFT, "{b}/d.png", "{b}/d.png", "--depth", "{b}/depth_ok.npy"]
+        + ["--intrinsics", "{b}/K_bigint.json", "-o", "{w}/m.npz"],
+        2,
+        "K_bigint.json: not valid JSON (a number with too many digits)",
+    ),
+    ("report-bigint", ["report", "{b}/bigint", "-o", "{w}/rep"], 2, "bigint/runs.jsonl: line 1"),
+    ("report-deep", ["report", "{b}/deep", "-o", "{w}/rep"], 2, "(nested too deeply)"),
+    ("report-angle-1e300", ["report", "{b}/bigdeg", "-o", "{w}/rep"], 2, "at most 180"),
+    ("report-rotation-str", ["report", "{b}/rotstr", "-o", "{w}/rep"], 2, "rotation must be"),
+    ("report-scene-str", ["report", "{b}/scenestr", "-o", "{w}/rep"], 2, "scene.poster_width_m"),
+    ("report-task-list", ["report", "{b}/trial_task_list", "-o", "{w}/r"], 2, "task must be"),
+    ("report-kind-list", ["report", "{b}/grasp_kind_list", "-o", "{w}/r"], 2, "scene.kind"),
+    ("report-timing-str", ["report", "{b}/timing_str", "-o", "{w}/r"], 2, "input_size has"),
+    ("report-out-under-file", ["report", "{b}/runs_ok", "-o", "{b}/file/rep"], 2, "file/rep:"),
 ]
 
 
@@ -568,3 +632,35 @@ def test_unknown_names_suggest_the_close_name_or_list_the_known(unknown, known, 
     from vitvs_cli.errors import unknown_names
 
     assert unknown_names("option", unknown, known, prefix=prefix) == message
+
+
+def test_report_gets_past_odd_records_it_can_read(broken, tmp_path, capfd):
+    """Records that are not wrong but odd: a run timed at 0 ms per step (no frame rate from
+    it), configurations differing in alpha where one has none (no alpha family), unreadable
+    trajectories (a note each, left out of the plots): the report is written."""
+    rec = _records(broken / "runs_ok")[0]
+    d = tmp_path / "in"
+    for dt, name in enumerate(("zero_ms", "a1", "a2", "traj_str", "traj_empty"), 2):
+        shutil.copytree(broken / "runs_ok", d / name)
+        cfg = json.loads((d / name / "config.json").read_text())
+        cfg["servo"]["dt"] = 2.0 if name in ("a1", "a2") else float(dt)  # one row each
+        if name == "a1":
+            cfg["servo"]["alpha"] = 0.5
+        if name == "a2":
+            cfg["servo"].pop("alpha")
+        (d / name / "config.json").write_text(json.dumps(cfg))
+    _write_records(d / "zero_ms", [{**rec, "time_per_iteration_ms": {"control_total": 0}}])
+    traj = sorted((broken / "runs_ok" / "traj").glob("run_*.npz"))
+    assert traj, "the pbvs run wrote no trajectory"
+    with np.load(traj[0]) as z:
+        arrays = dict(z)
+    np.savez(d / "traj_str" / "traj" / traj[0].name, **{**arrays, "poses": np.array(["a"])})
+    np.savez(d / "traj_empty" / "traj" / traj[0].name, **{**arrays, "poses": np.zeros((0, 4, 4))})
+    with pytest.raises(SystemExit) as e:
+        main(["report", str(d), "-o", str(tmp_path / "rep")])
+    err = capfd.readouterr().err
+    assert e.value.code == 0, err
+    assert "Traceback" not in err
+    for name in ("traj_str", "traj_empty"):
+        assert f"{name}/traj/{traj[0].name}: unreadable trajectory" in err
+    assert (tmp_path / "rep" / "index.md").is_file()

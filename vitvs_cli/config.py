@@ -587,12 +587,16 @@ class ServoConfig(StrictConfig):
         for name in ("max_iterations", "settle_window", "lost_window"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not self.dt > 0:
-            raise ConfigError(f"dt must be > 0, got {self.dt}")
-        if not self.settle_velocity > 0:
-            raise ConfigError(f"settle_velocity must be > 0, got {self.settle_velocity}")
-        if not self.divergence_factor > 1:
-            raise ConfigError(f"divergence_factor must be > 1, got {self.divergence_factor}")
+        if not 0 < self.dt < math.inf:
+            raise ConfigError(f"dt must be a finite number > 0, got {self.dt}")
+        if not 0 < self.settle_velocity < math.inf:
+            raise ConfigError(
+                f"settle_velocity must be a finite number > 0, got {self.settle_velocity}"
+            )
+        if not 1 < self.divergence_factor < math.inf:
+            raise ConfigError(
+                f"divergence_factor must be a finite number > 1, got {self.divergence_factor}"
+            )
         check_seed(self.pose_seed, "pose_seed")
         if self.method == "dvs":
             self.dvs  # noqa: B018 - validates

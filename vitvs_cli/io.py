@@ -214,23 +214,42 @@ def _read_text(path: Path, what: str) -> str:
         raise InputFileError(path, f"cannot read ({e})") from None
 
 
+#: what a JSON or TOML parser raises on a file it cannot read: its decode error (a ValueError),
+#: the ValueError of an integer literal over Python's 4300 digits, and RecursionError on
+#: arrays nested too deeply
+PARSE_ERRORS = (ValueError, RecursionError)
+
+
+def parse_error_text(e: BaseException) -> str:
+    """A short reason for one of PARSE_ERRORS ("Expecting value at line 3", ...)."""
+    if isinstance(e, json.JSONDecodeError):
+        return f"{e.msg} at line {e.lineno}"
+    if isinstance(e, RecursionError):
+        return "nested too deeply"
+    if "digits" in str(e) and "integer" in str(e):
+        return "a number with too many digits"
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
+
+
 def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
     """The parsed TOML file; a missing, unreadable or invalid file is an InputFileError.
     `what` names what a directory given in its place should have been ("a scene file")."""
     path = Path(path)
+    text = _read_text(path, what)
     try:
-        return tomllib.loads(_read_text(path, what))
-    except tomllib.TOMLDecodeError as e:
-        raise InputFileError(path, f"not valid TOML ({e})") from None
+        return tomllib.loads(text)
+    except PARSE_ERRORS as e:
+        raise InputFileError(path, f"not valid TOML ({parse_error_text(e)})") from None
 
 
 def read_json(path: str | Path, what: str = "a JSON file"):
     """The parsed JSON file; a missing, unreadable or invalid file is an InputFileError."""
     path = Path(path)
+    text = _read_text(path, what)
     try:
-        return json.loads(_read_text(path, what))
-    except json.JSONDecodeError as e:
-        raise InputFileError(path, f"not valid JSON ({e.msg} at line {e.lineno})") from None
+        return json.loads(text)
+    except PARSE_ERRORS as e:
+        raise InputFileError(path, f"not valid JSON ({parse_error_text(e)})") from None
 
 
 def typed_value(path: Path, where: str, value, kind: str):
@@ -526,7 +545,7 @@ def read_jsonl(path: Path, notes: list[str]) -> list[tuple[int, dict]]:
     for i, line in lines:
         try:
             obj = json.loads(line)
-        except json.JSONDecodeError:
+        except PARSE_ERRORS:
             if i == partial:
                 notes.append(
                     f"{path}: skipped a truncated last line (line {i}; a job killed mid-write)"

@@ -234,8 +234,7 @@ class ServoRunRecord(Record):
                 if k in cls.ALWAYS_MEASURED:
                     raise bad(f"{k} is null (every run has one)")
                 continue
-            if not _finite_nonnegative(v):
-                raise bad(f"{k} must be a finite number >= 0 or null, got {v!r}")
+            _check_measure(k, v, bad)
         if obj.get("converged") and (
             obj.get("end_error_mm") is None or obj.get("end_error_deg") is None
         ):
@@ -243,6 +242,9 @@ class ServoRunRecord(Record):
         for k in ("stop_reason", "method", "label"):
             if k in obj and not isinstance(obj[k], str):
                 raise bad(f"{k} must be a string, got {obj[k]!r}")
+        for k in ("rotation", "refine"):
+            if obj.get(k) is not None and not isinstance(obj[k], dict):
+                raise bad(f"{k} must be an object or null, got {obj[k]!r}")
         _check_stage_times(obj, bad)
 
 
@@ -258,6 +260,14 @@ def _check_stage_times(obj: dict, bad) -> None:
             raise bad(
                 f"time_per_iteration_ms.{stage} must be a finite number >= 0 or null, got {v!r}"
             )
+
+
+def _check_measure(k: str, v, bad) -> None:
+    """A measure is a finite number >= 0; one in degrees (a rotation's angle) at most 180."""
+    if not _finite_nonnegative(v):
+        raise bad(f"{k} must be a finite number >= 0 or null, got {v!r}")
+    if k.endswith("_deg") and v > 180 + 1e-6:
+        raise bad(f"{k} must be at most 180 (an angle between two rotations), got {v!r}")
 
 
 def _finite_nonnegative(v) -> bool:
@@ -322,6 +332,8 @@ class GraspTrialRecord(Record):
     MEASURES = (*_SERVO_MEASURES, "sim_time_s", "wall_time_s")
     #: the same inside "grasp"
     GRASP_MEASURES = ("tcp_error_mm", "tilt_deg")
+    #: what `report` groups trials by: strings (or null) where present
+    NAMES = ("task", "category", "instance", "reference", "backbone", "mask", "method", "label")
 
     @classmethod
     def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
@@ -337,8 +349,11 @@ class GraspTrialRecord(Record):
         values = [(k, obj.get(k)) for k in cls.MEASURES]
         values += [(f"grasp.{k}", (grasp or {}).get(k)) for k in cls.GRASP_MEASURES]
         for k, v in values:
-            if v is not None and not _finite_nonnegative(v):
-                raise bad(f"{k} must be a finite number >= 0 or null, got {v!r}")
+            if v is not None:
+                _check_measure(k, v, bad)
+        for k in cls.NAMES:
+            if obj.get(k) is not None and not isinstance(obj[k], str):
+                raise bad(f"{k} must be a string, got {obj[k]!r}")
         _check_stage_times(obj, bad)
 
     @classmethod

@@ -42,6 +42,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from .errors import ConfigError, InputFileError, RunDirBusyError
+from .io import PARSE_ERRORS
 
 
 # Stop rules ---------------------------------------------------------------------------------
@@ -178,7 +179,7 @@ def _refuse_another_kind(cfg_file: Path, config: dict) -> None:
     the caller's checks."""
     try:
         old = json.loads(cfg_file.read_text())
-    except (OSError, ValueError):
+    except (OSError, *PARSE_ERRORS):
         return
     kinds = [c.get("records") if isinstance(c, dict) else None for c in (old, config)]
     kinds = [k.get("kind") if isinstance(k, dict) else None for k in kinds]
@@ -198,6 +199,7 @@ def prepare_dir(
     prefix: str = "runs",
     extend: str | None = None,
     shard_log: Path | None = None,
+    record_type: type | None = None,
 ) -> bool:
     """Create the run directory or check that it holds work of the same configuration.
 
@@ -206,7 +208,9 @@ def prepare_dir(
     extend: a section whose "n" may grow (more items asked for: the same recipe, extended).
     --overwrite removes all of those first (their temporary files included); with a shard's
     log (shard_log) it is refused while other logs hold work (it would delete other shards').
-    Logs without a config.json are refused (their configuration is unknown).
+    Logs without a config.json are refused (their configuration is unknown). A grown `extend`
+    section is written only once the logs read back (with record_type's checks), so a resume
+    refused for a bad log line leaves config.json as it was.
     Returns True if it wrote a new config.json (the directory held no work).
     """
     from .io import dumps, write_json
@@ -240,7 +244,7 @@ def prepare_dir(
     if cfg_file.exists():
         try:
             old = with_added_options(json.loads(cfg_file.read_text()))
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (*PARSE_ERRORS, UnicodeDecodeError):
             raise InputFileError(
                 cfg_file, "not valid JSON; use --overwrite to start again"
             ) from None
@@ -266,6 +270,7 @@ def prepare_dir(
                 cfg_file, f"{extend}.n must be an integer >= 0, got {n_old!r} (edited?)"
             )
         if extend is not None and new[extend]["n"] > n_old:
+            read_records(out, [], prefix, record_type)  # raises on a bad line, before the write
             write_json(cfg_file, {**old, extend: new[extend]})
         return False
     orphans = [
@@ -424,7 +429,7 @@ def truncate_partial_line(path: Path) -> None:
     cut = data.rfind(b"\n") + 1
     try:
         whole = isinstance(json.loads(data[cut:]), dict)
-    except ValueError:  # JSONDecodeError and UnicodeDecodeError
+    except PARSE_ERRORS:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         whole = False
     if whole:
         with open(path, "ab") as f:
@@ -585,6 +590,7 @@ def run_batch(
             experiment.prefix,
             experiment.extend,
             shard_log=lfile if sh is not None else None,
+            record_type=experiment.record_type,
         )
         notes: list[str] = []
         done = {

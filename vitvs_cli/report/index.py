@@ -34,7 +34,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputFileError, VitvsUsageError
-from ..io import atomic_path
+from ..io import atomic_path, naming_output
 from ..summary import table2
 from .inputs import (
     POOLED_FIELDS,
@@ -99,20 +99,22 @@ def write_report(
     if not groups and not trials and not timings:
         where = ", ".join(str(p) for p in (found.run_dirs + found.trial_files + found.timing_files))
         raise InputFileError(where or out, "no finished runs, trials or timings in these logs")
-    out.parent.mkdir(parents=True, exist_ok=True)
     # everything is drawn into a folder beside --out and moved in only when all of it is
     # written: a report that fails half-way leaves --out as it was (no mix of two reports)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    with naming_output(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
         written, notes = _write_all(
             stage, run_dirs, groups, trials, timings, found, notes, with_paper, sample
         )
-        out.mkdir(exist_ok=True)
-        stale = _previous_report_files(out) - {f.name for f in written}
-        for f in written:
-            os.replace(f, out / f.name)
-        for name in sorted(stale):  # the previous report's own files that this one lacks
-            (out / name).unlink(missing_ok=True)
+        with naming_output(out):
+            out.mkdir(exist_ok=True)
+            stale = _previous_report_files(out) - {f.name for f in written}
+            for f in written:
+                os.replace(f, out / f.name)
+            for name in sorted(stale):  # the previous report's own files that this one lacks
+                (out / name).unlink(missing_ok=True)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return ReportResult(out, [out / f.name for f in written], notes)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputFileError, VitvsUsageError
-from ..io import read_jsonl
+from ..io import PARSE_ERRORS, parse_error_text, read_jsonl
 from ..records import GraspTrialRecord, ServoRunRecord
 from ..runs import HASHED_SUFFIX, comparable, with_added_options
 
@@ -96,12 +96,32 @@ _SERVO_TYPES = {
 }
 
 
-def _check_config(cfg_file: Path, config: dict) -> None:
-    """The sections and settings of config.json that `report` reads have the types the
-    simulator writes; InputFileError naming the file and the key otherwise."""
+#: scene settings that `report` reads (plots, labels, grouping) and their kinds
+_SCENE_NUMBERS = ("poster_width_m", "poster_height_m", "poster_z_m")
+_SCENE_STRINGS = ("kind", "poster_image", "texture_filter")
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_scene(cfg_file: Path, config: dict) -> None:
+    """config.json's scene section (servo-sim's or grasp-sim's): an object whose settings that
+    `report` reads have their kinds; InputFileError naming the file and the key otherwise."""
     scene = config.get("scene")
     if scene is not None and not isinstance(scene, dict):
         raise InputFileError(cfg_file, f'"scene" must be an object, got {type(scene).__name__}')
+    for key, v in (scene or {}).items():
+        if key in _SCENE_NUMBERS and v is not None and not _finite_number(v):
+            raise InputFileError(cfg_file, f"scene.{key} must be a finite number, got {v!r}")
+        if key in _SCENE_STRINGS and v is not None and not isinstance(v, str):
+            raise InputFileError(cfg_file, f"scene.{key} must be a string, got {v!r}")
+
+
+def _check_config(cfg_file: Path, config: dict) -> None:
+    """The sections and settings of config.json that `report` reads have the types the
+    simulator writes; InputFileError naming the file and the key otherwise."""
+    _check_scene(cfg_file, config)
     servo = config["servo"]
     for key, types in _SERVO_TYPES.items():
         if key not in servo:
@@ -134,8 +154,8 @@ def _read_config(cfg_file: Path) -> dict | list | None:
         cfg = json.loads(cfg_file.read_text())
     except (OSError, UnicodeDecodeError) as e:
         raise InputFileError(cfg_file, f"cannot read ({e})") from None
-    except json.JSONDecodeError:
-        raise InputFileError(cfg_file, "not valid JSON") from None
+    except PARSE_ERRORS as e:
+        raise InputFileError(cfg_file, f"not valid JSON ({parse_error_text(e)})") from None
     return with_added_options(cfg)  # options added since it was written, as they ran then
 
 
@@ -429,9 +449,11 @@ def _trials_config(trials_file: Path) -> tuple[dict | None, object]:
     """(configuration, seed) of a trials*.jsonl: the grasp-sim config.json beside it (its
     compared sections less the seed, and the seed), or (None, None) where there is none (a
     hand-made or copied file)."""
-    cfg = _read_config(trials_file.parent / "config.json")
+    cfg_file = trials_file.parent / "config.json"
+    cfg = _read_config(cfg_file)
     if not isinstance(cfg, dict) or not isinstance(cfg.get("grasp_sim"), dict):
         return None, None
+    _check_scene(cfg_file, cfg)
     out = {k: comparable(cfg.get(k)) for k in GRASP_CONFIG_SECTIONS}
     out["grasp_sim"] = {k: v for k, v in out["grasp_sim"].items() if k not in POOLED_FIELDS}
     return out, cfg["grasp_sim"].get("seed")
@@ -533,6 +555,11 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
     return out
 
 
+#: a frame-rate record's fields that its table and plot sort and group by (null allowed:
+#: input_size and beta of a sparse baseline)
+_TIMING_KINDS = {"method": (str,), "backbone": (str,), "input_size": (int,), "beta": (int,)}
+
+
 def read_timings(files: list[Path], notes: list[str]) -> list[dict]:
     """Frame-rate records; a configuration timed again on the same machine: the last counts."""
     latest: dict[str, dict] = {}
@@ -547,6 +574,12 @@ def read_timings(files: list[Path], notes: list[str]) -> list[dict]:
                 raise InputFileError(
                     f, f"line {i}: control_loop_ms.median must be a finite number > 0, got {med!r}"
                 )
+            for k, kinds in _TIMING_KINDS.items():
+                v = rec.get(k)
+                if v is not None and (not isinstance(v, kinds) or isinstance(v, bool)):
+                    raise InputFileError(f, f"line {i}: {k} has the wrong type: {v!r}")
+            if rec.get("backbone") is None:
+                raise InputFileError(f, f"line {i}: backbone is null")
             key = json.dumps(
                 [_machine(rec)]
                 + [rec.get(k) for k in ("method", "backbone", "input_size", "beta")]
@@ -570,7 +603,10 @@ def alpha_families(groups: list[ServoGroup]) -> list[tuple[str, list]]:
         cfg = {"scene": comparable(g.config["scene"]), "servo": dict(g.servo)}
         cfg["servo"].pop("alpha", None)
         fam[json.dumps(cfg, sort_keys=True, default=str)].append(g)
-    fams = [gs for gs in fam.values() if len({g.servo.get("alpha") for g in gs}) >= 2]
+    alphas = [{g.servo.get("alpha") for g in gs} for gs in fam.values()]
+    # a configuration without alpha (a hand-edited config.json) is in no family
+    fams = [gs for gs, a in zip(fam.values(), alphas, strict=True) if len(a - {None}) >= 2]
+    fams = [[g for g in gs if g.servo.get("alpha") is not None] for gs in fams]
     labels = unique_labels(
         [(_base_label(gs[0].servo, gs[0].records), _flat(gs[0].config)) for gs in fams],
         exclude=("alpha",),

@@ -152,6 +152,31 @@ def _finite(v) -> bool:
     return v is not None and isinstance(v, int | float) and math.isfinite(v)
 
 
+#: the arrays of a trajectory file the plots read: name -> (shape with -1 for any length,
+#: whether that length may be 0)
+_TRAJ_SHAPES = {
+    "poses": ((-1, 4, 4), False),
+    "T_world_goal": ((4, 4), False),
+    "pbvs_poses": ((-1, 4, 4), False),
+    "feature_error": ((-1,), True),
+}
+
+
+def _check_trajectory(tr: dict) -> None:
+    """ValueError unless each array has its shape, real numbers and (poses) finite values."""
+    for k, v in tr.items():
+        shape, empty_ok = _TRAJ_SHAPES[k]
+        ok_shape = v.ndim == len(shape) and all(
+            want == -1 or got == want for got, want in zip(v.shape, shape, strict=True)
+        )
+        if not ok_shape or (not empty_ok and v.size == 0):
+            raise ValueError(f"{k} has shape {v.shape}, expected {shape} (-1: any length)")
+        if not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
+            raise ValueError(f"{k} holds {v.dtype}, not numbers")
+        if k != "feature_error" and not np.isfinite(v).all():
+            raise ValueError(f"{k} has non-finite values")
+
+
 class _TrajCache:
     """traj/run_<id>.npz of a record, loaded once; None when missing or unreadable."""
 
@@ -170,6 +195,7 @@ class _TrajCache:
                     }
                 if "poses" not in self.cache[f] or "T_world_goal" not in self.cache[f]:
                     raise ValueError("no poses or T_world_goal")
+                _check_trajectory(self.cache[f])
             except (OSError, ValueError, KeyError) as e:
                 self.cache[f] = None
                 self.missing[rec["_dir"]] += 1

@@ -578,7 +578,7 @@ def frame_rate_tables(timings: list[dict], groups: list[ServoGroup]) -> dict:
             for r in g.records
             if isinstance(r.get("time_per_iteration_ms"), dict)
         ]
-        ms = [float(x) for x in ms if x is not None and np.isfinite(x)]
+        ms = [float(x) for x in ms if x is not None and np.isfinite(x) and x > 0]
         if ms and g.servo.get("method") != "pbvs":
             servo.append((g, statistics.median(ms), len(ms)))
     if servo:
