@@ -1108,3 +1108,61 @@ def test_a_row_where_every_run_converged_is_plotted(tmp_path):
     d = make_run_dir(tmp_path / "x", cfg, make_records(cfg, rows), traj=False)
     res = write_report([d], tmp_path / "rep", sample=0)
     assert (tmp_path / "rep" / "convergence.png") in res.written
+
+
+def test_rows_whose_configs_differ_only_in_a_null_setting_share_their_starts(tmp_path):
+    """Older records lack scene.poster_image_sha256 where newer ones write null (the built-in
+    poster): the same starts, so their runs pair (and share a convergence panel)."""
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    rows = [(bool(c), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for c in (1, 0, 1)]
+    make_run_dir(tmp_path / "o", orb, make_records(orb, rows), traj=False)
+    old = make_run_dir(tmp_path / "a", akaze, make_records(akaze, rows), traj=False)
+    cfg = json.loads((old / "config.json").read_text())
+    assert cfg["scene"].pop("poster_image_sha256", "absent") is None
+    (old / "config.json").write_text(json.dumps(cfg))
+    groups, _ = groups_of(tmp_path)
+    (row,) = csv_rows(paired_table(groups)["csv"])
+    assert (row["paired"], row["both"], row["neither"]) == ("3", "2", "1")
+
+
+def test_split_label_keeps_each_rows_options_and_shares_the_condition():
+    from vitvs_cli.report.plots import _split_label
+
+    labels = [
+        "vitvs [sift] refine local perturbed (authors) [authors, bilinear]",
+        "vitvs [sift] fine roll refine local perturbed (authors) [authors, bilinear]",
+        "vitvs [sift] perturbed (authors) [authors, bilinear]",
+    ]
+    prefix, middles, suffix = _split_label(labels)
+    assert prefix == "vitvs [sift]" and suffix == "perturbed (authors) [authors, bilinear]"
+    # "refine local" is shared by two rows only; the third row (no option) keeps the method
+    assert middles == ["refine local", "fine roll refine local", "vitvs [sift]"]
+    assert _split_label(["orb unperturbed [authors, bilinear]"]) == (
+        "orb unperturbed [authors, bilinear]",
+        ["orb unperturbed [authors, bilinear]"],
+        "",
+    )
+
+
+def test_many_rows_are_drawn_one_panel_per_set_of_starts(tmp_path, monkeypatch):
+    from vitvs_cli.report import plots
+
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig) or path)
+    groups = []
+    for seed in (41, 7):  # two sets of starts, four rows each: over _ONE_AXES_ROWS
+        for m in ("sift", "orb", "akaze", "pbvs"):
+            cfg = ServoConfig(method=m, pose_seed=seed)
+            d = make_run_dir(tmp_path / f"{m}{seed}", cfg, make_records(cfg), traj=False)
+            groups += groups_of(d)[0]
+    assert len(groups) == 8 > plots._ONE_AXES_ROWS
+    plots.plot_convergence_vs_rotation(groups, tmp_path / "c.png")
+    (fig,) = figs
+    shown = [s for s in fig.subfigs if s.get_visible()]
+    assert len(shown) == 2
+    for sub in shown:  # four lines each, named by method only; the condition is the title
+        rate_ax = sub.axes[0]
+        names = [t.get_text() for t in sub.legends[0].get_texts()]
+        assert sorted(names) == ["akaze", "orb", "pbvs", "sift"]
+        assert rate_ax.get_title().startswith("unperturbed")
+        assert len([ln for ln in rate_ax.get_lines() if ln.get_label() in names]) == 4

@@ -16,7 +16,7 @@ from ..io import atomic_path
 from ..summary import wilson_interval
 from .inputs import ServoGroup, alpha_families  # noqa: F401 - alpha_families re-exported
 from .paper import PAPER_TABLE1, SECTIONS, paper_match
-from .tables import _fps
+from .tables import _fps, starts_key
 
 
 def _figure(w: float, h: float):
@@ -377,36 +377,103 @@ def plot_trajectories(g: ServoGroup, trajs: _TrajCache, sample: int, path: Path)
 _FEW_RUNS = 5  # bins with fewer runs than this are drawn hollow: their rate says little
 
 
-def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: float = 20.0):
-    fig = _figure(10, 7)
-    ax, axn = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
-    degs = [float(r["initial_error_deg"]) for g in groups for r in g.records]
-    lo, hi = math.floor(min(degs) / width), math.floor(max(degs) / width) + 1
-    edges = width * np.arange(lo, hi + 1, dtype=float)
+#: above this many rows, convergence vs rotation is drawn as one panel per set of starts
+_ONE_AXES_ROWS = 6
+
+
+def _split_label(labels: list[str]) -> tuple[str, list[str], str]:
+    """(common word prefix, the middles, common word suffix) of labels: what tells the rows
+    of one panel apart, and what they share. The suffix starts no earlier than the
+    perturbation ("unperturbed", "perturbed (...)": run labels put the method and its options
+    before it), so a shared option stays in each row's name. A middle that is empty keeps
+    the prefix (the method); a single label is its own prefix with an empty middle."""
+    words = [lab.split(" ") for lab in labels]
+    n = min(len(w) for w in words)
+    pre = 0
+    while pre < n and len({w[pre] for w in words}) == 1:
+        pre += 1
+
+    def tail(w: list[str]) -> int:  # words from the perturbation on
+        i = next((i for i, x in enumerate(w) if x in ("unperturbed", "perturbed")), len(w))
+        return len(w) - i
+
+    most = min(n - pre, *(tail(w) for w in words))
+    suf = 0
+    while suf < most and len({w[len(w) - 1 - suf] for w in words}) == 1:
+        suf += 1
+    prefix = " ".join(words[0][:pre])
+    suffix = " ".join(words[0][len(words[0]) - suf :]) if suf else ""
+    middles = [" ".join(w[pre : len(w) - suf]) or prefix for w in words]
+    return prefix, middles, suffix
+
+
+def _rate_by_bin(g: ServoGroup, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(runs per bin, converged % per bin, NaN where a bin is empty) of a row."""
+    deg = np.array([float(r["initial_error_deg"]) for r in g.records])
+    conv = np.array([bool(r["converged"]) for r in g.records])
+    idx = np.clip(np.digitize(deg, edges) - 1, 0, len(edges) - 2)
+    n = np.bincount(idx, minlength=len(edges) - 1)
+    k = np.bincount(idx, weights=conv, minlength=len(edges) - 1)
+    return n, np.where(n > 0, 100 * k / np.maximum(n, 1), np.nan)
+
+
+def _draw_rate_panel(ax, axn, rows, edges, colors, labels) -> None:
     mids = (edges[:-1] + edges[1:]) / 2
-    for g, c in zip(groups, _colors(len(groups)), strict=True):
-        deg = np.array([float(r["initial_error_deg"]) for r in g.records])
-        conv = np.array([bool(r["converged"]) for r in g.records])
-        idx = np.clip(np.digitize(deg, edges) - 1, 0, len(mids) - 1)
-        n = np.bincount(idx, minlength=len(mids))
-        k = np.bincount(idx, weights=conv, minlength=len(mids))
-        rate = np.where(n > 0, 100 * k / np.maximum(n, 1), np.nan)
-        ax.plot(mids, rate, marker="o", color=c, label=g.label)
+    for g, c, lab in zip(rows, colors, labels, strict=True):
+        n, rate = _rate_by_bin(g, edges)
+        ax.plot(mids, rate, marker="o", color=c, label=lab)
         few = (n > 0) & (n < _FEW_RUNS)  # a rate of one or two runs: drawn hollow
         ax.plot(mids[few], rate[few], "o", mfc="white", mec=c, zorder=3)
         axn.step(edges, np.r_[n, n[-1]], where="post", color=c, lw=1)
-    ax.set_ylabel("converged runs (%)")
+    ax.set_ylabel("converged (%)")
     ax.set_ylim(-3, 103)
     ax.grid(True, alpha=0.3)
-    # below the plot: with many rows a legend inside covers the curves
-    fig.legend(loc="outside lower center", ncols=1 if len(groups) > 4 else 2, fontsize=8)
-    ax.set_title(
+    axn.set_xlabel("initial rotation error to the desired pose (deg)")
+    axn.set_ylabel("runs")
+    axn.grid(True, alpha=0.3)
+
+
+def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: float = 20.0):
+    """Converged share per bin of initial rotation error, each row a line, with the runs per
+    bin below. Up to _ONE_AXES_ROWS rows share one plot; more are drawn as one panel per set
+    of starts (tables.starts_key: the same scene, poses, perturbation and protocol), each
+    titled by what its rows share and with the same colour for the same method everywhere."""
+    degs = [float(r["initial_error_deg"]) for g in groups for r in g.records]
+    lo, hi = math.floor(min(degs) / width), math.floor(max(degs) / width) + 1
+    edges = width * np.arange(lo, hi + 1, dtype=float)
+    title = (
         f"Convergence vs initial rotation error ({width:g}° bins; hollow: fewer than "
         f"{_FEW_RUNS} runs in the bin)"
     )
-    axn.set_xlabel("initial rotation error to the desired pose (deg)")
-    axn.set_ylabel("runs per bin")
-    axn.grid(True, alpha=0.3)
+    panels: dict[str, list[ServoGroup]] = {}
+    for g in groups:
+        panels.setdefault(starts_key(g), []).append(g)
+    if len(groups) <= _ONE_AXES_ROWS or len(panels) == 1:
+        fig = _figure(10, 7)
+        ax, axn = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+        _draw_rate_panel(ax, axn, groups, edges, _colors(len(groups)), [g.label for g in groups])
+        # below the plot: with many rows a legend inside covers the curves
+        fig.legend(loc="outside lower center", ncols=1 if len(groups) > 4 else 2, fontsize=8)
+        ax.set_title(title)
+        return _save(fig, path)
+    split = [_split_label([g.label for g in rows]) for rows in panels.values()]
+    names = list(dict.fromkeys(m for _, middles, _ in split for m in middles))
+    color_of = dict(zip(names, _colors(len(names)), strict=True))
+    ncols = 2
+    nrows = math.ceil(len(panels) / ncols)
+    tallest = max(len(rows) for rows in panels.values())
+    fig = _figure(15, nrows * (4.2 + 0.17 * tallest))
+    subs = np.atleast_1d(fig.subfigures(nrows, ncols, squeeze=False).ravel())
+    for sub, rows, (prefix, middles, suffix) in zip(subs, panels.values(), split, strict=False):
+        ax, axn = sub.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+        _draw_rate_panel(ax, axn, rows, edges, [color_of[m] for m in middles], middles)
+        shared = suffix if len(rows) > 1 else prefix
+        ax.set_title(shared or "(rows with these starts)", fontsize=9)
+        if len(rows) > 1:
+            sub.legend(loc="outside lower center", ncols=1, fontsize=7)
+    for sub in subs[len(panels) :]:
+        sub.set_visible(False)
+    fig.suptitle(title + "; one panel per set of starts")
     return _save(fig, path)
 
 

@@ -336,12 +336,14 @@ def outcomes_table(groups: list[ServoGroup]) -> dict:
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
 
 
-def _starts_key(g: ServoGroup) -> str:
+def starts_key(g: ServoGroup) -> str:
     """What makes two rows' run i the same start, judged by the same ruler: the scene (the
     poster by its pixels, not its path), the pose seed, the perturbation mode and the protocol
     (whose stop rules give the verdict). The texture filter, the method and its options may
-    differ: those are what a paired comparison compares."""
-    scene = {k: v for k, v in (g.config.get("scene") or {}).items() if k != "poster_image"}
+    differ: those are what a paired comparison compares. A setting that is null is left out:
+    older records lack `poster_image_sha256` where newer ones write null (built-in poster)."""
+    scene = g.config.get("scene") or {}
+    scene = {k: v for k, v in scene.items() if k != "poster_image" and v is not None}
     servo = g.servo
     key = [scene, servo.get("pose_seed"), servo.get("perturb"), servo.get("protocol")]
     return json.dumps(key, sort_keys=True)
@@ -360,7 +362,7 @@ def paired_table(groups: list[ServoGroup]) -> dict | None:
 
     by_starts: dict[str, list[ServoGroup]] = {}
     for g in groups:
-        by_starts.setdefault(_starts_key(g), []).append(g)
+        by_starts.setdefault(starts_key(g), []).append(g)
     md = [
         "| row A | row B | paired runs | both | A only | B only | neither | p (McNemar) |",
         "|---|---|---|---|---|---|---|---|",
