@@ -638,6 +638,19 @@ def test_9_a_second_job_into_the_same_directory_is_refused(tmp_path, capfd):
     assert len(batch(out, Exp(n=3)).records) == 3
 
 
+def test_9_a_directory_where_the_lock_cannot_be_made_names_the_directory(tmp_path):
+    """(A directory this user cannot write is the usual case; root can write anywhere, so a
+    folder in the lock file's place stands in for it.)"""
+    from vitvs_cli.errors import OutputFileError
+
+    out = tmp_path / "r"
+    (out / ".runs.jsonl.lock").mkdir(parents=True)
+    with pytest.raises(OutputFileError) as e:
+        batch(out, Exp(n=1))
+    assert str(e.value).startswith(f"{out}: cannot write (") and ".lock" not in str(e.value)
+    assert not (out / "config.json").exists()
+
+
 def test_9_table1_names_no_backbone_for_classical_methods(tmp_path, capfd):
     s = tmp_path / "s"
     argv = ["servo-sim", "--method", "orb", "--protocol", "strict", "--poses", "1"]

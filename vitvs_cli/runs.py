@@ -41,7 +41,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from .errors import ConfigError, InputFileError, RunDirBusyError
+from .errors import ConfigError, InputFileError, OutputFileError, RunDirBusyError
 from .io import PARSE_ERRORS
 
 
@@ -297,7 +297,10 @@ def locked(log: Path):
     import fcntl
 
     lock = log.parent / f".{log.name}.lock"
-    f = open(lock, "a+")  # noqa: SIM115 - held for the block
+    try:
+        f = open(lock, "a+")  # noqa: SIM115 - held for the block
+    except OSError as e:  # a directory this user cannot write: name it, not the lock file
+        raise OutputFileError(log.parent, e.strerror or type(e).__name__) from None
     try:
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
