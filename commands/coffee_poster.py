@@ -27,15 +27,14 @@ def main(argv: list[str]) -> int:
             file=sys.stderr,
         )
         return 2
-    import cv2
+    from vitvs_cli.errors import VitvsError
+    from vitvs_cli.io import write_image
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part.png")
-    if not cv2.imwrite(str(tmp), skimage.data.coffee()[:, :, ::-1]):
-        print(f"coffee_poster: {out}: could not write the image", file=sys.stderr)
-        tmp.unlink(missing_ok=True)
+    try:
+        write_image(out, skimage.data.coffee())  # RGB; written whole or not at all
+    except VitvsError as e:
+        print(f"coffee_poster: {e}", file=sys.stderr)
         return 1
-    tmp.replace(out)
     print(f"coffee_poster: wrote {out}")
     return 0
 

@@ -283,7 +283,7 @@ CASES = [
         2,
         "max_shift must be a number > 0 and <= 10",
     ),
-    ("match-out-under-file", ["match", *SIFT, "-o", "{b}/file/m.npz"], 2, "file/m.npz"),
+    ("match-out-under-file", ["match", *SIFT, "-o", "{b}/file/m.npz"], 2, "file is a file, not"),
     (
         "match-json-under-file",  # the .npz is written first, then removed again
         ["match", *SIFT, "-o", "{w}/m.npz", "--json", "{b}/file/m.json"],
@@ -557,6 +557,7 @@ CASES = [
     ("report-kind-list", ["report", "{b}/grasp_kind_list", "-o", "{w}/r"], 2, "scene.kind"),
     ("report-timing-str", ["report", "{b}/timing_str", "-o", "{w}/r"], 2, "input_size has"),
     ("report-out-under-file", ["report", "{b}/runs_ok", "-o", "{b}/file/rep"], 2, "file/rep:"),
+    ("rotate-rrd-under-file", ["rotate", *SIFT, "--rrd", "{b}/file/r.rrd"], 2, "is a file, not"),
 ]
 
 

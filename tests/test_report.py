@@ -1123,6 +1123,11 @@ def test_rows_whose_configs_differ_only_in_a_null_setting_share_their_starts(tmp
     groups, _ = groups_of(tmp_path)
     (row,) = csv_rows(paired_table(groups)["csv"])
     assert (row["paired"], row["both"], row["neither"]) == ("3", "2", "1")
+    # an old record of an image poster (a path, no hash) is not the built-in poster's starts
+    cfg["scene"]["poster_image"] = "/somewhere/photo.png"
+    (old / "config.json").write_text(json.dumps(cfg))
+    groups, _ = groups_of(tmp_path)
+    assert paired_table(groups) is None
 
 
 def test_split_label_keeps_each_rows_options_and_shares_the_condition():
@@ -1137,6 +1142,16 @@ def test_split_label_keeps_each_rows_options_and_shares_the_condition():
     assert prefix == "vitvs [sift]" and suffix == "perturbed (authors) [authors, bilinear]"
     # "refine local" is shared by two rows only; the third row (no option) keeps the method
     assert middles == ["refine local", "fine roll refine local", "vitvs [sift]"]
+    # rows that differ in a condition only (the filter) keep the words around it
+    prefix, middles, suffix = _split_label(
+        ["orb perturbed (authors) [authors, bilinear] (poster a.png)",
+         "orb perturbed (authors) [authors, mipmap] (poster a.png)"]
+    )  # fmt: skip
+    assert (prefix, suffix) == ("orb", "(poster a.png)")
+    assert middles == [
+        "perturbed (authors) [authors, bilinear]",
+        "perturbed (authors) [authors, mipmap]",
+    ]
     assert _split_label(["orb unperturbed [authors, bilinear]"]) == (
         "orb unperturbed [authors, bilinear]",
         ["orb unperturbed [authors, bilinear]"],
@@ -1160,9 +1175,13 @@ def test_many_rows_are_drawn_one_panel_per_set_of_starts(tmp_path, monkeypatch):
     (fig,) = figs
     shown = [s for s in fig.subfigs if s.get_visible()]
     assert len(shown) == 2
+    colours = []
     for sub in shown:  # four lines each, named by method only; the condition is the title
         rate_ax = sub.axes[0]
         names = [t.get_text() for t in sub.legends[0].get_texts()]
         assert sorted(names) == ["akaze", "orb", "pbvs", "sift"]
         assert rate_ax.get_title().startswith("unperturbed")
-        assert len([ln for ln in rate_ax.get_lines() if ln.get_label() in names]) == 4
+        lines = {ln.get_label(): ln.get_color() for ln in rate_ax.get_lines()}
+        assert len({k: v for k, v in lines.items() if k in names}) == 4
+        colours.append({k: lines[k] for k in names})
+    assert colours[0] == colours[1]  # a method has one colour in every panel

@@ -21,7 +21,7 @@ import numpy as np
 import typer
 
 from . import __version__
-from .config import GraspConfig, ServoConfig, ViTVSConfig
+from .config import GraspConfig, ServoConfig, ViTVSConfig, finite_or_none
 from .errors import (
     ConfigError,
     InputFileError,
@@ -390,10 +390,6 @@ def _check_out(path: Path, suffixes: tuple[str, ...], option: str) -> Path:
     return path
 
 
-def _finite_or_none(x):
-    return None if x is None or not math.isfinite(float(x)) else float(x)
-
-
 def _ground_truth(H, corr, size: int, image_size: tuple[int, int]) -> dict:
     """Pairs against the true map desired -> current pixel (homography H): pixel errors and
     the offset in patches of the S x S input (larger of |du| and |dv|, 14 px patches)."""
@@ -516,7 +512,7 @@ def match(
             "mode": cfg.refine_mode,
             "status": ref.status,
             "coarse_pairs": len(ref.coarse),
-            "coarse_error_patches": _finite_or_none(ref.coarse_error),
+            "coarse_error_patches": finite_or_none(ref.coarse_error),
             "fine_pairs": ref.n_fine,
         },
         "time_ms": {"match": match_ms, **{k: 1000.0 * v for k, v in ref.timings.items()}},

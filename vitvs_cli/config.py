@@ -166,7 +166,8 @@ def check_seed(seed, name: str = "seed") -> int:
     return int(seed)
 
 
-def _number(x) -> bool:
+def is_finite_number(x) -> bool:
+    """A real number (Python's or numpy's, not a bool), neither NaN nor infinite."""
     return (
         isinstance(x, Real | np.integer | np.floating)
         and not isinstance(x, bool)
@@ -174,8 +175,16 @@ def _number(x) -> bool:
     )
 
 
+def finite_or_none(x) -> float | None:
+    """float(x) where it is finite, None for None, NaN and inf (how records store them)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
 def _positive(x) -> bool:
-    return _number(x) and x > 0
+    return is_finite_number(x) and x > 0
 
 
 # The controller -----------------------------------------------------------------------------
@@ -445,11 +454,11 @@ class DvsConfig(StrictConfig):
     def __post_init__(self) -> None:
         if not _positive(self.gain):
             raise ConfigError(f"dvs: gain (lambda) must be a number > 0, got {self.gain!r}")
-        if not (_number(self.mu) and self.mu >= 0):
+        if not (is_finite_number(self.mu) and self.mu >= 0):
             raise ConfigError(f"dvs: mu must be a number >= 0, got {self.mu!r}")
-        if not (_number(self.scale) and 0 < self.scale <= 1):
+        if not (is_finite_number(self.scale) and 0 < self.scale <= 1):
             raise ConfigError(f"dvs: scale must be in (0, 1], got {self.scale!r}")
-        if not (_number(self.blur_sigma) and self.blur_sigma >= 0):
+        if not (is_finite_number(self.blur_sigma) and self.blur_sigma >= 0):
             raise ConfigError(f"dvs: blur_sigma must be a number >= 0, got {self.blur_sigma!r}")
         b = self.border
         if isinstance(b, bool) or not isinstance(b, int | np.integer) or b < 1:
@@ -459,7 +468,7 @@ class DvsConfig(StrictConfig):
                 f"dvs: interaction must be one of {', '.join(INTERACTIONS)}, "
                 f"got {self.interaction!r}"
             )
-        if not (_number(self.alpha) and 0 < self.alpha <= 1):
+        if not (is_finite_number(self.alpha) and 0 < self.alpha <= 1):
             raise ConfigError(f"dvs: alpha must be in (0, 1], got {self.alpha!r}")
         if not _positive(self.max_velocity):
             raise ConfigError(f"dvs: max_velocity must be > 0, got {self.max_velocity!r}")

@@ -24,18 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Intrinsics
+from .config import is_finite_number
 from .errors import ConfigError, ShapeError
 
 MIN_POINTS = 3
-
-
-def _finite(x) -> bool:
-    """A real number (not bool), neither NaN nor infinite."""
-    return (
-        isinstance(x, int | float | np.integer | np.floating)
-        and not isinstance(x, bool)
-        and (bool(np.isfinite(x)))
-    )
 
 
 @dataclass(frozen=True)
@@ -53,11 +45,11 @@ class IbvsConfig:
     unknown_depth_m: float | None = None
 
     def __post_init__(self) -> None:
-        if not (_finite(self.gain) and self.gain > 0):
+        if not (is_finite_number(self.gain) and self.gain > 0):
             raise ConfigError(f"gain (lambda) must be a finite number > 0, got {self.gain!r}")
-        if not (_finite(self.alpha) and 0.0 < self.alpha <= 1.0):
+        if not (is_finite_number(self.alpha) and 0.0 < self.alpha <= 1.0):
             raise ConfigError(f"alpha must be in (0, 1], got {self.alpha!r}")
-        if not (_finite(self.max_velocity) and self.max_velocity > 0):
+        if not (is_finite_number(self.max_velocity) and self.max_velocity > 0):
             raise ConfigError(
                 f"max_velocity must be a finite number > 0, got {self.max_velocity!r}"
             )

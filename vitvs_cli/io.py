@@ -417,13 +417,26 @@ def naming_output(path: str | Path) -> Iterator[None]:
         raise OutputFileError(path, e.strerror or type(e).__name__) from None
 
 
+def make_folder(folder: str | Path, named: str | Path) -> None:
+    """Create `folder` and its parents for the output `named`; an OutputFileError naming it
+    where that cannot be done ("a/b is a file, not a folder" rather than "File exists")."""
+    folder = Path(folder)
+    with naming_output(named):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            in_way = next((p for p in (folder, *folder.parents) if p.is_file()), None)
+            if in_way is None:
+                raise
+            raise OutputFileError(named, f"{in_way} is a file, not a folder") from None
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it onto `path` only if the block succeeds.
     Any OSError of the write is an OutputFileError naming `path`."""
     path = Path(path)
-    with naming_output(path):
-        path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent, path)
     tmp = temp_beside(path)
     try:
         with naming_output(path):

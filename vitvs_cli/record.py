@@ -41,7 +41,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .io import temp_beside
+from .io import make_folder, temp_beside
 from .matching import Correspondences
 from .viz import pair_colors
 
@@ -136,7 +136,7 @@ class Recording:
         blueprint: rrb.Blueprint | None = None,
     ):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_folder(self.path.parent, self.path)
         self._tmp = temp_beside(self.path)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
         self.rec.save(str(self._tmp), default_blueprint=blueprint)

@@ -14,11 +14,11 @@ Each class's ID, OK, OPTIONAL and READABLE are checked against its fields at imp
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+from .config import is_finite_number
 from .errors import InputFileError
 
 
@@ -271,7 +271,7 @@ def _check_measure(k: str, v, bad) -> None:
 
 
 def _finite_nonnegative(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v) and v >= 0
+    return is_finite_number(v) and v >= 0
 
 
 @dataclass

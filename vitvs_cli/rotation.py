@@ -46,7 +46,7 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
-from .config import check_integer, check_number
+from .config import check_integer, check_number, finite_or_none
 from .errors import ConfigError, VitvsError
 from .features import DenseExtractor
 from .features.base import Descriptors
@@ -169,12 +169,12 @@ class CandidateScore:
 
     def to_dict(self) -> dict:
         return {
-            "score": _finite(self.score),
+            "score": finite_or_none(self.score),
             "pairs": self.pairs,
-            "margin": _finite(self.margin),
+            "margin": finite_or_none(self.margin),
             "inliers": self.inliers,
-            "fit_angle_deg": _finite(self.fit_angle_deg),
-            "fit_scale": _finite(self.fit_scale),
+            "fit_angle_deg": finite_or_none(self.fit_angle_deg),
+            "fit_scale": finite_or_none(self.fit_scale),
         }
 
 
@@ -227,21 +227,14 @@ class RotationResult:
             "decided": self.decided,
             "status": self.status,
             "score": self.score,
-            "margin": _finite(self.margin),
+            "margin": finite_or_none(self.margin),
             "recheck": self.recheck,
-            "scores": {f"{a:g}": _finite(s) for a, s in self.scores.items()},
+            "scores": {f"{a:g}": finite_or_none(s) for a, s in self.scores.items()},
             "pairs": {f"{a:g}": n for a, n in self.pairs.items()},
             "candidates": {f"{a:g}": c.to_dict() for a, c in self.candidates.items()},
             # only with the fine roll asked for: records without it stay as they were
             **({"fine": self.fine, "roll_deg": self.roll_deg} if self.fine is not None else {}),
         }
-
-
-def _finite(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def candidate_angles(n: int = 4) -> list[float]:
@@ -668,7 +661,7 @@ def fine_roll(
         step = {
             **info,
             "offset_deg": float(offset),
-            "score": _finite(paper_score(m, k, sel, config.seed)),
+            "score": finite_or_none(paper_score(m, k, sel, config.seed)),
         }
         steps.append(step)
         return m, step
@@ -688,7 +681,7 @@ def fine_roll(
             steps.append(
                 {
                     "how": "fit",
-                    "fit_deg": _finite(fit),
+                    "fit_deg": finite_or_none(fit),
                     "inliers": inliers,
                     "pairs": len(pairs),
                     "offset_deg": None,
@@ -719,7 +712,7 @@ def fine_roll(
     return {
         "residual_deg": float(total),
         "kept": bool(total != 0.0),
-        "score": _finite(base),
+        "score": finite_or_none(base),
         "steps": steps,
     }
 
@@ -849,7 +842,7 @@ class Recheck:
         rolled = bool(
             result.decided
             and result.angle_deg != 0.0
-            and _finite(result.margin) is not None
+            and finite_or_none(result.margin) is not None
             and result.margin > self.rotation.margin_threshold
         )
         residual = best.fit_angle_deg if best is not None else None
@@ -858,11 +851,13 @@ class Recheck:
         self.events.append(
             {
                 "iteration": len(e),
-                "feature_error": _finite(e[-1]) if len(e) else None,
-                "window_best_error": _finite(np.nanmin(tail)) if np.isfinite(tail).any() else None,
+                "feature_error": finite_or_none(e[-1]) if len(e) else None,
+                "window_best_error": finite_or_none(np.nanmin(tail))
+                if np.isfinite(tail).any()
+                else None,
                 "rolled": rolled,
                 "roll_deg": angle,
-                "residual_deg": _finite(residual) if rolled else None,
+                "residual_deg": finite_or_none(residual) if rolled else None,
                 **extra,
                 **result.to_dict(),
             }

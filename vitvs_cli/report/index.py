@@ -34,7 +34,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import InputFileError, VitvsUsageError
-from ..io import atomic_path, naming_output
+from ..io import atomic_path, make_folder, naming_output
 from ..summary import table2
 from .inputs import (
     POOLED_FIELDS,
@@ -101,8 +101,8 @@ def write_report(
         raise InputFileError(where or out, "no finished runs, trials or timings in these logs")
     # everything is drawn into a folder beside --out and moved in only when all of it is
     # written: a report that fails half-way leaves --out as it was (no mix of two reports)
+    make_folder(out.parent, out)
     with naming_output(out):
-        out.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
         written, notes = _write_all(

@@ -20,6 +20,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..config import is_finite_number
 from ..errors import InputFileError, VitvsUsageError
 from ..io import PARSE_ERRORS, parse_error_text, read_jsonl
 from ..records import GraspTrialRecord, ServoRunRecord
@@ -101,10 +102,6 @@ _SCENE_NUMBERS = ("poster_width_m", "poster_height_m", "poster_z_m")
 _SCENE_STRINGS = ("kind", "poster_image", "texture_filter")
 
 
-def _finite_number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_scene(cfg_file: Path, config: dict) -> None:
     """config.json's scene section (servo-sim's or grasp-sim's): an object whose settings that
     `report` reads have their kinds; InputFileError naming the file and the key otherwise."""
@@ -112,7 +109,7 @@ def _check_scene(cfg_file: Path, config: dict) -> None:
     if scene is not None and not isinstance(scene, dict):
         raise InputFileError(cfg_file, f'"scene" must be an object, got {type(scene).__name__}')
     for key, v in (scene or {}).items():
-        if key in _SCENE_NUMBERS and v is not None and not _finite_number(v):
+        if key in _SCENE_NUMBERS and v is not None and not is_finite_number(v):
             raise InputFileError(cfg_file, f"scene.{key} must be a finite number, got {v!r}")
         if key in _SCENE_STRINGS and v is not None and not isinstance(v, str):
             raise InputFileError(cfg_file, f"scene.{key} must be a string, got {v!r}")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import is_finite_number
 from ..io import atomic_path
 from ..summary import wilson_interval
 from .inputs import ServoGroup, alpha_families  # noqa: F401 - alpha_families re-exported
@@ -111,7 +112,7 @@ def plot_end_errors(groups: list[ServoGroup], path: Path):
     for ax, key, unit in ((axes[0], "end_error_mm", "mm"), (axes[1], "end_error_deg", "deg")):
         data = []
         for g in groups:
-            xs = [float(r[key]) for r in g.records if r["converged"] and _finite(r[key])]
+            xs = [float(r[key]) for r in g.records if r["converged"] and is_finite_number(r[key])]
             data.append([x for x in xs if x > 0] or [np.nan])
         pos = np.arange(len(groups))[::-1] + 1
         with warnings.catch_warnings():
@@ -146,10 +147,6 @@ def _plain_log_ticks(axis, subs=(1.0, 2.0, 5.0)) -> None:
     axis.set_major_locator(LogLocator(base=10, subs=subs))
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     axis.set_minor_formatter(NullFormatter())
-
-
-def _finite(v) -> bool:
-    return v is not None and isinstance(v, int | float) and math.isfinite(v)
 
 
 #: the arrays of a trajectory file the plots read: name -> (shape with -1 for any length,
@@ -381,23 +378,27 @@ _FEW_RUNS = 5  # bins with fewer runs than this are drawn hollow: their rate say
 _ONE_AXES_ROWS = 6
 
 
+def _perturbation_at(words: list[str]) -> int:
+    """Index of a run label's perturbation word ("unperturbed", "perturbed (...)"): run
+    labels put the method and its options before it, the conditions from it on."""
+    return next((i for i, x in enumerate(words) if x in ("unperturbed", "perturbed")), len(words))
+
+
 def _split_label(labels: list[str]) -> tuple[str, list[str], str]:
     """(common word prefix, the middles, common word suffix) of labels: what tells the rows
-    of one panel apart, and what they share. The suffix starts no earlier than the
-    perturbation ("unperturbed", "perturbed (...)": run labels put the method and its options
-    before it), so a shared option stays in each row's name. A middle that is empty keeps
-    the prefix (the method); a single label is its own prefix with an empty middle."""
+    of one panel apart, and what they share. The prefix ends, and the suffix starts, no later
+    and no earlier than the perturbation, so a row's name keeps its options whole and a
+    difference in the conditions (the texture filter) keeps its words around it. A middle
+    that is empty keeps the prefix (the method); a single label is its own prefix with an
+    empty middle."""
     words = [lab.split(" ") for lab in labels]
-    n = min(len(w) for w in words)
+    if len(set(labels)) == 1:
+        return labels[0], list(labels), ""
+    at = [_perturbation_at(w) for w in words]
     pre = 0
-    while pre < n and len({w[pre] for w in words}) == 1:
+    while pre < min(at) and len({w[pre] for w in words}) == 1:
         pre += 1
-
-    def tail(w: list[str]) -> int:  # words from the perturbation on
-        i = next((i for i, x in enumerate(w) if x in ("unperturbed", "perturbed")), len(w))
-        return len(w) - i
-
-    most = min(n - pre, *(tail(w) for w in words))
+    most = min(len(w) - a for w, a in zip(words, at, strict=True))
     suf = 0
     while suf < most and len({w[len(w) - 1 - suf] for w in words}) == 1:
         suf += 1
@@ -405,6 +406,13 @@ def _split_label(labels: list[str]) -> tuple[str, list[str], str]:
     suffix = " ".join(words[0][len(words[0]) - suf :]) if suf else ""
     middles = [" ".join(w[pre : len(w) - suf]) or prefix for w in words]
     return prefix, middles, suffix
+
+
+def _method_part(label: str) -> str:
+    """The words of a run label before its perturbation: the method and its options, the
+    same for one configuration in every panel (its colour)."""
+    words = label.split(" ")
+    return " ".join(words[: _perturbation_at(words)])
 
 
 def _rate_by_bin(g: ServoGroup, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -457,8 +465,8 @@ def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: fl
         ax.set_title(title)
         return _save(fig, path)
     split = [_split_label([g.label for g in rows]) for rows in panels.values()]
-    names = list(dict.fromkeys(m for _, middles, _ in split for m in middles))
-    color_of = dict(zip(names, _colors(len(names)), strict=True))
+    methods = list(dict.fromkeys(_method_part(g.label) for g in groups))
+    color_of = dict(zip(methods, _colors(len(methods)), strict=True))
     ncols = 2
     nrows = math.ceil(len(panels) / ncols)
     tallest = max(len(rows) for rows in panels.values())
@@ -466,8 +474,9 @@ def plot_convergence_vs_rotation(groups: list[ServoGroup], path: Path, width: fl
     subs = np.atleast_1d(fig.subfigures(nrows, ncols, squeeze=False).ravel())
     for sub, rows, (prefix, middles, suffix) in zip(subs, panels.values(), split, strict=False):
         ax, axn = sub.subplots(2, 1, sharex=True, height_ratios=[3, 1])
-        _draw_rate_panel(ax, axn, rows, edges, [color_of[m] for m in middles], middles)
-        shared = suffix if len(rows) > 1 else prefix
+        colors = [color_of[_method_part(g.label)] for g in rows]
+        _draw_rate_panel(ax, axn, rows, edges, colors, middles)
+        shared = " · ".join(p for p in (prefix, suffix) if p) if len(rows) > 1 else prefix
         ax.set_title(shared or "(rows with these starts)", fontsize=9)
         if len(rows) > 1:
             sub.legend(loc="outside lower center", ncols=1, fontsize=7)

@@ -340,10 +340,12 @@ def starts_key(g: ServoGroup) -> str:
     """What makes two rows' run i the same start, judged by the same ruler: the scene (the
     poster by its pixels, not its path), the pose seed, the perturbation mode and the protocol
     (whose stop rules give the verdict). The texture filter, the method and its options may
-    differ: those are what a paired comparison compares. A setting that is null is left out:
-    older records lack `poster_image_sha256` where newer ones write null (built-in poster)."""
-    scene = g.config.get("scene") or {}
-    scene = {k: v for k, v in scene.items() if k != "poster_image" and v is not None}
+    differ: those are what a paired comparison compares. The poster is its content hash, or
+    its path in records written before hashes were (so two such posters never pair), or
+    none (the built-in poster, whether the record writes a null hash or none at all)."""
+    scene = dict(g.config.get("scene") or {})
+    sha, path = scene.pop("poster_image_sha256", None), scene.pop("poster_image", None)
+    scene["poster"] = sha if sha is not None else (f"path {path}" if path else None)
     servo = g.servo
     key = [scene, servo.get("pose_seed"), servo.get("perturb"), servo.get("protocol")]
     return json.dumps(key, sort_keys=True)
