@@ -400,3 +400,32 @@ def test_hf_swiglu_names_convert():
     )
     assert torch.equal(legacy["blocks.0.mlp.w12.weight"], w12)
     assert torch.equal(legacy["blocks.0.mlp.w3.weight"], mlp.down_proj.weight)
+
+
+def test_every_command_runs_unchanged_with_the_default_backbone_once_weights_are_found(
+    torch_home, pth, tmp_path, capsys, monkeypatch
+):
+    """The README's commands name no backbone for DINOv2: with the official file in the hub
+    cache (here random weights in the official format, so nothing is measured) match,
+    servo-sim and grasp-sim run with dinov2_vits14 and record the file they loaded."""
+    import json
+
+    from vitvs_cli.cli import main
+
+    cached = put_in_cache(torch_home, pth)
+    monkeypatch.chdir(tmp_path)
+    commands = {
+        "m": ["match", "-o", "m.npz"],
+        "s": ["servo-sim", "--poses", "1", "--protocol", "strict", "--max-iterations", "2"]
+        + ["--workers", "1", "--no-progress", "--record", "none", "-o", "s"],
+        "g": ["grasp-sim", "--task", "grasp", "--instances", "mug", "--trials", "1"]
+        + ["--max-iterations", "2", "--renderer", "tiny", "--workers", "1", "--no-progress"]
+        + ["-o", "g"],
+    }
+    for name, argv in commands.items():
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 0, (name, capsys.readouterr().err)
+    for d in ("s", "g"):
+        text = (tmp_path / d / "config.json").read_text()
+        assert '"backbone": "dinov2_vits14"' in text and json.dumps(str(cached)) in text
