@@ -444,3 +444,31 @@ def test_the_readme_robot_loop_runs_as_written_and_converges():
     exec(compile(code, "README.md", "exec"), names)
     t_err, r_err = pose_error(state["T"], goal)
     assert t_err < 0.002 and np.degrees(r_err) < 0.2
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("num_pairs", 2, "num_pairs must be at least 3"),
+        ("num_pairs", True, "num_pairs must be a positive integer, got True"),
+        ("cutoff", "x", "cutoff must be in [0, 1], got 'x'"),
+        ("cutoff", None, "cutoff must be in [0, 1], got None"),
+    ],
+)
+def test_a_controller_that_could_never_steer_or_a_bad_cutoff_is_refused(field, value, message):
+    with pytest.raises(ConfigError) as e:
+        CFG.replace(**{field: value})
+    assert message in str(e.value)
+    assert CFG.replace(num_pairs=np.int64(3)).match.num_pairs == 3  # numpy integers are fine
+
+
+def test_depth_no_camera_measures_is_unknown_and_complex_depth_is_refused(pair, cam):
+    d, c, _ = pair
+    vs = ViTVS(d, cam, CFG)
+    out = vs.step(c, np.full(c.shape[:2], 1e-310))  # denormal metres: no measurement
+    assert not out.ok and out.status == "unknown_depth" and not out.twist.any()
+    out = vs.step(c, lambda px: np.full(len(px), -0.6))  # a function's negatives: unknown
+    assert not out.ok and out.status == "unknown_depth"
+    with pytest.raises(ShapeError, match="complex"):
+        vs.step(c, lambda px: np.full(len(px), 0.6 + 0.1j))
+    assert vs.step(c, np.full(c.shape[:2], 0.6)).ok  # and the controller goes on

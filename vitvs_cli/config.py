@@ -274,6 +274,13 @@ class ViTVSConfig(StrictConfig):
         check_seed(self.seed)
         self.match  # noqa: B018 - validates
         self.ibvs  # noqa: B018 - validates
+        from .ibvs import MIN_POINTS
+
+        if self.num_pairs < MIN_POINTS:  # a controller that could never steer
+            raise ConfigError(
+                f"num_pairs must be at least {MIN_POINTS} (an IBVS step needs {MIN_POINTS} "
+                f"points for the 6 degrees of freedom), got {self.num_pairs}"
+            )
         _check_authors_options(self.ema_start, self.features)
         p = self.rotation_pairs
         if isinstance(p, bool) or not isinstance(p, int | np.integer) or p < 0:

@@ -28,6 +28,9 @@ from .config import is_finite_number
 from .errors import ConfigError, ShapeError
 
 MIN_POINTS = 3
+#: depths below this (metres) are unknown, as 0 is: a point a micrometre from the camera is no
+#: measurement, and the interaction matrix of 1e-310 m overflows (the pseudo-inverse fails)
+MIN_DEPTH_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,8 @@ def sample_depth(depth, px: np.ndarray) -> np.ndarray:
     px = np.asarray(px, np.float64).reshape(-1, 2)
     if callable(depth):
         got = depth(px)
+        if np.iscomplexobj(got):
+            raise ShapeError("depth function returned complex values; expected metres")
         try:
             Z = np.asarray(got, np.float64).reshape(-1)
         except (TypeError, ValueError):
@@ -180,8 +185,9 @@ def ibvs_step(
     """One IBVS step from matched pixels and the current depth image.
 
     desired_px, current_px: (N, 2) (u, v) in the desired and current image (same camera).
-    depth: (H, W) metric Z of the current image, or a function px (N, 2) -> Z (N,); 0 or NaN =
-    unknown, such points are dropped (or get config.unknown_depth_m).
+    depth: (H, W) metric Z of the current image, or a function px (N, 2) -> Z (N,); 0, NaN or
+    anything below MIN_DEPTH_M (a function's negative values too) = unknown: such points are
+    dropped (or get config.unknown_depth_m).
     """
     desired_px = np.asarray(desired_px, np.float64).reshape(-1, 2)
     current_px = np.asarray(current_px, np.float64).reshape(-1, 2)
@@ -192,9 +198,11 @@ def ibvs_step(
     if config.round_pixels:
         desired_px, current_px = np.round(desired_px), np.round(current_px)
     Z = sample_depth(depth, current_px)
+    known = np.isfinite(Z) & (Z >= MIN_DEPTH_M)  # below it: 0, or no depth a camera measures
     if config.unknown_depth_m is not None:
-        Z = np.where(np.isfinite(Z) & (Z > 0), Z, config.unknown_depth_m)
-    used = np.isfinite(Z) & (Z > 0)
+        Z = np.where(known, Z, config.unknown_depth_m)
+        known = np.ones_like(known)
+    used = known
     if used.sum() < MIN_POINTS:
         zero = np.zeros(6)
         # enough pairs, but too few with a known depth (0 / NaN there): say so

@@ -16,6 +16,7 @@ Pixels are (u, v) = (column, row), (0, 0) at the centre of the top-left pixel.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from numbers import Real
 
 import numpy as np
 import torch
@@ -69,10 +70,13 @@ class MatchConfig:
     cutoff: float = 1.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.num_pairs, int) or self.num_pairs < 1:
-            raise ConfigError(f"num_pairs must be a positive integer, got {self.num_pairs!r}")
-        if not (0.0 <= float(self.cutoff) <= 1.0):
-            raise ConfigError(f"cutoff must be in [0, 1], got {self.cutoff!r}")
+        k = self.num_pairs
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise ConfigError(f"num_pairs must be a positive integer, got {k!r}")
+        object.__setattr__(self, "num_pairs", int(k))
+        c = self.cutoff
+        if isinstance(c, bool) or not isinstance(c, Real) or not 0.0 <= c <= 1.0:
+            raise ConfigError(f"cutoff must be in [0, 1], got {c!r}")
 
 
 # The steps, each a pure function on tensors of one device ------------------------------------

@@ -76,8 +76,12 @@ def unpack(observation, depth=None, mask=None) -> tuple:
 class StepResult:
     """One control step: the twist to command, and why.
 
-    twist: (6,) camera twist (vx, vy, vz, wx, wy, wz) in m/s and rad/s, camera frame.
-    ok: False when there were not enough usable features (twist is then zero).
+    twist: (6,) camera twist (vx, vy, vz, wx, wy, wz) in m/s and rad/s: the camera's body
+        velocity, in its own frame with OpenCV's axes (x right, y down, z forward along the
+        optical axis), that moves it toward the desired view (command it as it is).
+    ok: False when there were not enough usable features (twist is then zero). True says a
+        twist could be computed from the pairs, not that the view shows the desired scene: a
+        view of something else still matches best buddies and gives a twist.
     status: "ok" or why not: "not_enough_features" (too few pairs), "unknown_depth" (pairs
         enough, but too few with a known depth).
     correspondences: the matched pairs (empty for methods without matching).

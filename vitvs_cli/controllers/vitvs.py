@@ -247,6 +247,11 @@ class ViTVS:
         depth: (H, W) metric Z of `rgb` (0/NaN = unknown), or a function mapping pixels (N, 2)
         (u, v) to their Z (N,), for simulators that know depth analytically (e.g.
         `Frame.depth_at` of the poster renderer).
+
+        Returns a StepResult: `twist` is the camera's body velocity (m/s, rad/s; camera frame,
+        x right, y down, z forward) toward the desired view, after the velocity filter and the
+        clamp; `ok`/`status` say whether it could be computed (else it is zero and the filter
+        is left as it was).
         """
         rgb, depth, mask = unpack(observation, depth, mask)
         t0 = time.perf_counter()
