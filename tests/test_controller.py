@@ -472,3 +472,13 @@ def test_depth_no_camera_measures_is_unknown_and_complex_depth_is_refused(pair, 
     with pytest.raises(ShapeError, match="complex"):
         vs.step(c, lambda px: np.full(len(px), 0.6 + 0.1j))
     assert vs.step(c, np.full(c.shape[:2], 0.6)).ok  # and the controller goes on
+
+
+def test_a_misspelt_option_names_the_close_one_however_the_config_is_built():
+    from vitvs_cli.config import ServoConfig
+
+    for build in (lambda: ViTVSConfig(gian=0.1), lambda: CFG.replace(gian=0.1)):
+        with pytest.raises(ConfigError, match=r"unknown option\(s\) gian \(did you mean gain\?\)"):
+            build()
+    with pytest.raises(ConfigError, match="did you mean method"):
+        ServoConfig(metod="orb")

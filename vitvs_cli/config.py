@@ -69,6 +69,16 @@ class StrictConfig:
     config_name: ClassVar[str] = "config"
     sections: ClassVar[tuple[str, ...]] = ()
 
+    def __new__(cls, *args, **kwargs):
+        # a misspelt keyword gets the same message as from_dict and replace give it ("did you
+        # mean gain?"), not the bare TypeError of the generated __init__
+        if kwargs:
+            names = cls.option_names()
+            unknown = set(kwargs) - names
+            if unknown:
+                raise ConfigError(f"{cls.config_name}: {unknown_names('option', unknown, names)}")
+        return super().__new__(cls)
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         for name in self.sections:
