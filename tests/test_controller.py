@@ -449,17 +449,40 @@ def test_the_readme_robot_loop_runs_as_written_and_converges():
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("num_pairs", 2, "num_pairs must be at least 3"),
         ("num_pairs", True, "num_pairs must be a positive integer, got True"),
         ("cutoff", "x", "cutoff must be in [0, 1], got 'x'"),
         ("cutoff", None, "cutoff must be in [0, 1], got None"),
     ],
 )
-def test_a_controller_that_could_never_steer_or_a_bad_cutoff_is_refused(field, value, message):
+def test_a_bad_pair_count_or_cutoff_is_refused(field, value, message):
     with pytest.raises(ConfigError) as e:
         CFG.replace(**{field: value})
     assert message in str(e.value)
-    assert CFG.replace(num_pairs=np.int64(3)).match.num_pairs == 3  # numpy integers are fine
+    c = CFG.replace(num_pairs=np.int64(3), rotation_pairs=0)  # numpy integers are fine
+    assert type(c.num_pairs) is int and c.rotation.scoring_pairs == 3
+
+
+def test_two_pairs_match_but_never_steer(pair, cam):
+    d, c, _ = pair
+    vs = ViTVS(d, cam, CFG.replace(num_pairs=2))
+    assert len(vs.match(c)) == 2
+    with pytest.raises(ConfigError, match="an IBVS step needs at least 3 pairs"):
+        vs.step(c, np.full(c.shape[:2], 0.6))
+
+
+def test_clear_velocity_forgets_the_filter_but_not_the_pair_draw(pair, cam):
+    d, c, _ = pair
+    depth = np.full(c.shape[:2], 0.6)
+    a, b = ViTVS(d, cam, CFG), ViTVS(d, cam, CFG)
+    for vs in (a, b):
+        vs.step(c, depth)
+    b.clear_velocity()
+    fresh = ViTVS(d, cam, CFG)
+    fresh.match(c)  # the same draws so far as a and b
+    ta, tb, tf = a.step(c, depth), b.step(c, depth), fresh.step(c, depth)
+    np.testing.assert_allclose(tb.twist, tf.twist)  # no old velocity blended in
+    assert not np.allclose(ta.twist, tb.twist)
+    np.testing.assert_array_equal(tb.correspondences.current_px, ta.correspondences.current_px)
 
 
 def test_depth_no_camera_measures_is_unknown_and_complex_depth_is_refused(pair, cam):

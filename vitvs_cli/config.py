@@ -284,17 +284,12 @@ class ViTVSConfig(StrictConfig):
         check_seed(self.seed)
         self.match  # noqa: B018 - validates
         self.ibvs  # noqa: B018 - validates
-        from .ibvs import MIN_POINTS
-
-        if self.num_pairs < MIN_POINTS:  # a controller that could never steer
-            raise ConfigError(
-                f"num_pairs must be at least {MIN_POINTS} (an IBVS step needs {MIN_POINTS} "
-                f"points for the 6 degrees of freedom), got {self.num_pairs}"
-            )
+        object.__setattr__(self, "num_pairs", self.match.num_pairs)  # a numpy integer: int
         _check_authors_options(self.ema_start, self.features)
         p = self.rotation_pairs
         if isinstance(p, bool) or not isinstance(p, int | np.integer) or p < 0:
             raise ConfigError(f"rotation_pairs must be an integer >= 0 (0 = num_pairs), got {p!r}")
+        object.__setattr__(self, "rotation_pairs", int(p))
         if self.rotation_keep_size is not None and not isinstance(self.rotation_keep_size, bool):
             raise ConfigError(
                 f"rotation_keep_size must be true or false, got {self.rotation_keep_size!r}"

@@ -39,7 +39,7 @@ from ..camera import Intrinsics
 from ..config import INTERACTIONS, DvsConfig
 from ..errors import ConfigError, ShapeError
 from ..features.base import check_rgb
-from ..ibvs import EmaFilter, IbvsResult, clamp_twist, interaction_matrix
+from ..ibvs import MIN_DEPTH_M, EmaFilter, IbvsResult, clamp_twist, interaction_matrix
 from ..io import check_depth
 from ..matching import Correspondences
 from .base import Inputs, Observation, StepResult, unpack
@@ -77,9 +77,10 @@ def downscale_valid(valid: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def downscale_depth(depth: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) metres (0/NaN unknown) -> (depth (h, w), valid (h, w) bool)."""
+    """(H, W) metres (0/NaN or below ibvs.MIN_DEPTH_M unknown) -> (depth (h, w), valid (h, w)
+    bool)."""
     depth = np.asarray(depth, np.float64)
-    ok = np.isfinite(depth) & (depth > 0)
+    ok = np.isfinite(depth) & (depth >= MIN_DEPTH_M)
     filled = np.where(ok, depth, 0.0).astype(np.float32)
     if (depth.shape[1], depth.shape[0]) != tuple(size):
         filled = cv2.resize(filled, size, interpolation=cv2.INTER_AREA)

@@ -183,6 +183,11 @@ class ViTVS:
         self._ema.reset()
         self._rng = np.random.default_rng(self.config.seed if seed is None else check_seed(seed))
 
+    def clear_velocity(self) -> None:
+        """Forget the filtered velocity (after the robot stopped: the next twist is not blended
+        with the old one); the pair selection goes on, so a retry draws other pairs."""
+        self._ema.reset()
+
     def _current_mask(self, rgb: np.ndarray, mask):
         return _check_mask(mask, rgb.shape[:2], "current mask")
 
@@ -254,6 +259,11 @@ class ViTVS:
         is left as it was).
         """
         rgb, depth, mask = unpack(observation, depth, mask)
+        if self.config.num_pairs < MIN_POINTS:  # match() is fine with 1 or 2 pairs; this is not
+            raise ConfigError(
+                f"step: num_pairs is {self.config.num_pairs}, but an IBVS step needs at least "
+                f"{MIN_POINTS} pairs for the 6 degrees of freedom (no twist could ever be made)"
+            )
         t0 = time.perf_counter()
         rgb = check_rgb(rgb, "current image", self.config.is_sparse)
         if rgb.shape[:2] != self.intrinsics.size:
