@@ -208,6 +208,11 @@ def _depth_case(name: str, depth: str, intrinsics: str, needle: str) -> tuple:
     return (name, [*argv, "--intrinsics", f"{{b}}/{intrinsics}", "-o", "{w}/m.npz"], 2, needle)
 
 
+def _report_case(name: str, folder: str, needle: str) -> tuple:
+    """A report case: `report {b}/folder -o {w}/rep`, refused with exit code 2."""
+    return (name, ["report", f"{{b}}/{folder}", "-o", "{w}/rep"], 2, needle)
+
+
 # (id, argv with {b} = the broken directory and {w} = an empty work directory, exit code,
 #  text the error line must contain)
 CASES = [
@@ -471,22 +476,31 @@ CASES = [
         "min_pairs",
     ),
     # report
-    ("report-missing", ["report", "{b}/nothere", "-o", "{w}/rep"], 2, "nothere"),
-    ("report-empty-dir", ["report", "{b}/emptydir", "-o", "{w}/rep"], 2, "emptydir"),
-    ("report-garbage-line", ["report", "{b}/garbage", "-o", "{w}/rep"], 2, "line 2"),
-    ("report-run-string", ["report", "{b}/runstr", "-o", "{w}/rep"], 2, "'run' must be"),
-    ("report-no-run", ["report", "{b}/norun", "-o", "{w}/rep"], 2, "missing run"),
-    ("report-no-converged", ["report", "{b}/noconv", "-o", "{w}/rep"], 2, "converged"),
+    _report_case("report-missing", "nothere", "nothere"),
+    _report_case("report-empty-dir", "emptydir", "emptydir"),
+    _report_case("report-garbage-line", "garbage", "line 2"),
+    _report_case("report-run-string", "runstr", "'run' must be"),
+    _report_case("report-no-run", "norun", "missing run"),
+    _report_case("report-no-converged", "noconv", "converged"),
+    _report_case("report-bigint", "bigint", "bigint/runs.jsonl: line 1"),
+    _report_case("report-deep", "deep", "(nested too deeply)"),
+    _report_case("report-angle-1e300", "bigdeg", "at most 180"),
+    _report_case("report-rotation-str", "rotstr", "rotation must be"),
+    _report_case("report-scene-str", "scenestr", "scene.poster_width_m"),
+    _report_case("report-task-list", "trial_task_list", "task must be"),
+    _report_case("report-kind-list", "grasp_kind_list", "scene.kind"),
+    _report_case("report-timing-str", "timing_str", "input_size has"),
+    ("report-out-under-file", ["report", "{b}/runs_ok", "-o", "{b}/file/rep"], 2, "file/rep:"),
     (
         "report-config-list",
         ["report", "{b}/configlist", "-o", "{w}/rep"],
         2,
         "config.json: expected a JSON object, got list",
     ),
-    ("report-negative-ratio", ["report", "{b}/negratio", "-o", "{w}/rep"], 2, "length_ratio"),
-    ("report-nan-end-error", ["report", "{b}/nanend", "-o", "{w}/rep"], 2, "end_error_mm"),
-    ("report-inf-ape", ["report", "{b}/infape", "-o", "{w}/rep"], 2, "ape_cm"),
-    ("report-no-config", ["report", "{b}/noconfig", "-o", "{w}/rep"], 2, "config.json"),
+    _report_case("report-negative-ratio", "negratio", "length_ratio"),
+    _report_case("report-nan-end-error", "nanend", "end_error_mm"),
+    _report_case("report-inf-ape", "infape", "ape_cm"),
+    _report_case("report-no-config", "noconfig", "config.json"),
     ("report-out-file", ["report", "{b}/runs_ok", "-o", "{b}/d.png"], 2, "d.png"),
     ("report-trajectories", ["report", "{b}/runs_ok", "--trajectories", "-1"], 2, "-1"),
     # grasp-sim trial and frame-rate lines are checked as run lines are
@@ -548,15 +562,6 @@ CASES = [
         2,
         "K_bigint.json: not valid JSON (a number with too many digits)",
     ),
-    ("report-bigint", ["report", "{b}/bigint", "-o", "{w}/rep"], 2, "bigint/runs.jsonl: line 1"),
-    ("report-deep", ["report", "{b}/deep", "-o", "{w}/rep"], 2, "(nested too deeply)"),
-    ("report-angle-1e300", ["report", "{b}/bigdeg", "-o", "{w}/rep"], 2, "at most 180"),
-    ("report-rotation-str", ["report", "{b}/rotstr", "-o", "{w}/rep"], 2, "rotation must be"),
-    ("report-scene-str", ["report", "{b}/scenestr", "-o", "{w}/rep"], 2, "scene.poster_width_m"),
-    ("report-task-list", ["report", "{b}/trial_task_list", "-o", "{w}/r"], 2, "task must be"),
-    ("report-kind-list", ["report", "{b}/grasp_kind_list", "-o", "{w}/r"], 2, "scene.kind"),
-    ("report-timing-str", ["report", "{b}/timing_str", "-o", "{w}/r"], 2, "input_size has"),
-    ("report-out-under-file", ["report", "{b}/runs_ok", "-o", "{b}/file/rep"], 2, "file/rep:"),
     ("rotate-rrd-under-file", ["rotate", *SIFT, "--rrd", "{b}/file/r.rrd"], 2, "is a file, not"),
 ]
 
