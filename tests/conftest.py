@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 from vitvs_cli import textures
 from vitvs_cli.camera import D435I_COLOR
+
+
+def load_script(name: str):
+    """commands/<name>.py imported as a module (the scripts are not a package)."""
+    path = Path(__file__).resolve().parents[1] / "commands" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def zoom_out_homography(size=(480, 640), angle_deg=10.0, zoom=0.8):

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 from vitvs_cli.features.sparse import SparseMatcher
 from vitvs_cli.geometry import closest_roll_deg, roll, wrap_deg
@@ -15,10 +14,7 @@ from vitvs_cli.sim.poster import PosterRenderer
 from vitvs_cli.sim.scene import SceneConfig
 from vitvs_cli.sim.servo_run import RolledViews
 
-_PATH = Path(__file__).resolve().parents[1] / "commands" / "bench_rotation.py"
-_spec = importlib.util.spec_from_file_location("bench_rotation", _PATH)
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load_script("bench_rotation")
 
 
 def test_wrong_turn_is_more_than_45_degrees_off_with_wrap():

@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 _SCRIPTS = sorted((Path(__file__).resolve().parents[1] / "commands").glob("*.py"))
 
@@ -250,21 +251,12 @@ def test_refine_rows_names_the_fine_roll_rows_and_refuses_a_bad_switch(tmp_path)
     assert bad.returncode == 2 and "ROTATION_SCORE" in bad.stderr
 
 
-def _script(name: str):
-    """commands/<name>.py imported as a module (the scripts are not a package)."""
-    path = Path(__file__).resolve().parents[1] / "commands" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_first_run_ruler_judges_every_run_against_run_0s_rolled_start(tmp_path, capsys):
     from test_report import make_run_dir, record
 
     from vitvs_cli.config import ServoConfig
 
-    ruler = _script("first_run_ruler")
+    ruler = load_script("first_run_ruler")
     cfg = ServoConfig(method="vitvs", backbone="dense-sift", max_iterations=300)
     recs = [
         record(0, True, 1.0, 0.1, 2.0, 1.0, 1.1, 300, cfg=cfg),  # its own start: 0.5 m
@@ -312,7 +304,7 @@ def test_screenshots_script_makes_the_recordings_it_shoots(tmp_path):
     Vulkan and is not run here); the servo and grasp kinds take minutes and are left out."""
     from vitvs_cli.record import read_entities
 
-    out = _script("screenshots").make_recordings(tmp_path, ("match", "rotate"))
+    out = load_script("screenshots").make_recordings(tmp_path, ("match", "rotate"))
     assert sorted(out) == ["match", "rotate"]
     assert "/match/desired/image" in read_entities(out["match"])
     assert "/rotation/chart/scores" in read_entities(out["rotate"])
@@ -324,7 +316,7 @@ def test_coffee_poster_without_scikit_image_says_how_to_get_it(tmp_path, monkeyp
     monkeypatch.setitem(sys.modules, "skimage", None)  # import fails as if not installed
     monkeypatch.setitem(sys.modules, "skimage.data", None)
     out = tmp_path / "poster_coffee.png"
-    assert _script("coffee_poster").main([str(out)]) == 2
+    assert load_script("coffee_poster").main([str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "[photo]" in err and "scikit-image" in err
     assert not out.exists() and not list(tmp_path.iterdir())
@@ -335,7 +327,7 @@ def test_coffee_poster_writes_the_photo_once(tmp_path):
     import cv2
 
     out = tmp_path / "sub" / "poster_coffee.png"
-    mod = _script("coffee_poster")
+    mod = load_script("coffee_poster")
     assert mod.main([str(out)]) == 0
     img = cv2.imread(str(out))
     assert img.shape == (400, 600, 3) and img.std() > 10
