@@ -72,18 +72,24 @@ def main(argv: list[str]) -> None:
     if a.seeded_textures:
         from vitvs_cli.runs import item_seed
         from vitvs_cli.sim import servo_run
-        from vitvs_cli.sim.perturb import perturb
+        from vitvs_cli.sim.perturb import out_of_range_fraction, perturb_float, to_uint8
 
         class Seeded:
-            def __init__(self, texture, mode):
-                self.texture, self.mode = texture, mode
+            """AuthorsTextures' interface (get, get_detailed) over per-run seeded textures."""
+
+            def __init__(self, texture, mode, seed):
+                self.texture, self.mode, self.seed = texture, mode, seed
+
+            def get_detailed(self, k):
+                # the seed --protocol strict gives run k (servo_run.run_one)
+                img, _ = perturb_float(self.texture, item_seed(self.seed + 1_000_003, int(k)))
+                return to_uint8(img, self.mode), out_of_range_fraction(img)
 
             def get(self, k):
-                # the seed --protocol strict gives run k (servo_run.run_one, --seed 0)
-                return perturb(self.texture, item_seed(1_000_003, int(k)), mode=self.mode)
+                return self.get_detailed(k)[0]
 
         def authors_textures(self):
-            return Seeded(self.texture, self.cfg.perturb)
+            return Seeded(self.texture, self.cfg.perturb, self.cfg.seed)
 
         servo_run.World.authors_textures = authors_textures
 

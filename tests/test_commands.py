@@ -335,3 +335,31 @@ def test_coffee_poster_writes_the_photo_once(tmp_path):
     assert mod.main([str(out)]) == 0 and out.stat().st_mtime_ns == before  # kept as it is
     assert sorted(p.name for p in out.parent.iterdir()) == ["poster_coffee.png"]
     assert mod.main([]) == 2
+
+
+def test_exp_harsh_seeded_textures_runs_a_perturbed_row_on_per_run_seeds(tmp_path):
+    """--seeded-textures replaces the authors' texture stream with per-run seeded textures;
+    servo-sim asks the stream for get_detailed (texture and wrapped share), which the
+    replacement once lacked, so every perturbed run failed."""
+    import subprocess
+    import sys
+
+    from vitvs_cli.runs import item_seed
+    from vitvs_cli.sim.perturb import out_of_range_fraction, perturb_float
+    from vitvs_cli.sim.scene import SceneConfig
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "o"
+    argv = ["--method", "orb", "--poses", "1", "--max-iterations", "300", "--protocol", "authors"]
+    argv += ["--perturb", "authors", "--record", "none", "--no-progress", "-o", str(out)]
+    done = subprocess.run(
+        [sys.executable, str(root / "commands" / "exp_harsh.py"), "--seeded-textures", "--"]
+        + ["servo-sim", *argv],
+        capture_output=True,
+        text=True,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"},
+    )
+    assert done.returncode == 0, done.stderr
+    (rec,) = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+    img, _ = perturb_float(SceneConfig().load_texture(), item_seed(1_000_003, 0))
+    assert rec["perturb_wrapped_fraction"] == pytest.approx(out_of_range_fraction(img))
