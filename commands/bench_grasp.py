@@ -1,7 +1,7 @@
 """grasp-sim benchmark: success table and time per servo iteration by stage (not a test).
 
     .venv/bin/python commands/bench_grasp.py [--backbone dense-sift] [--trials N]
-        [--box-trials N] [--workers 2] [--out runs/bench_grasp] [--renderer auto]
+        [--box-trials N] [--workers 1] [--out runs/bench_grasp] [--renderer auto]
         [--masks depth,segmentation,none] [--instances mug,car_red,shoe_red] [--refine MODE]
         [--rotation-fine]
 

@@ -4,7 +4,7 @@
         [--poses 200] [--poster photo.png] [--backbones dense-sift,orb] [--perturb none]
         [--ways image,roll] [--ks 24,48] [--scores paper,geometric] [--features authors]
         [--quarter-turns default|keep|swap] [--texture-filter bilinear|mipmap]
-        [--out rotation_bench.json]
+        [--out rotation_bench.json (none: no file)]
 
 On the planar-poster scene (assets/scenes/poster.toml; --poster replaces its texture), for the
 first N of the paper's 500 start poses, decide the initial rotation both ways servo-sim can:

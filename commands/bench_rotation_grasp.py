@@ -1,7 +1,7 @@
 """How often grasp-sim's initial rotation compensation picks the wrong turn, per score.
 
     PYTHONPATH=. OMP_NUM_THREADS=1 .venv/bin/python commands/bench_rotation_grasp.py \
-        [--tasks grasp,box] [--trials 3] [--instances mug,car_red]
+        [--tasks grasp|grasp,box] [--trials N (the scene's)] [--instances mug,car_red]
         [--scores paper,buddies,geometric]
         [--backbone dense-sift] [--mask depth] [--renderer tiny] [--out rotation_grasp.json]
 
