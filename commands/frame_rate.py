@@ -2,19 +2,22 @@
 
     .venv/bin/python commands/frame_rate.py [--models s,b,l,g] [--sizes 224,308,448,518]
         [--betas 0,1,2] [--baselines sift,orb,akaze,dense-sift] [--repeats 10] [--warmup 2]
-        [--threads N] [--device cpu|cuda] [--out runs/frame_rate/frame_rate.jsonl]
+        [--threads N] [--device cpu|cuda] [--refine none|MODE]
+        [--out runs/frame_rate/frame_rate.jsonl]
 
 Times one control step, ViTVS.step(rgb, depth) (features of the current frame, matching, the
-IBVS law; rendering excluded), on a rendered view of the planar-poster scene 2 cm and 5 deg
-away from the desired pose, for DINOv2 ViT-{S,B,L,G}/14 x input size x binning beta, the sparse
-baselines (SIFT, ORB, AKAZE: full image, size and beta do not apply) and dense-sift (size x beta).
-DINOv2 runs with RANDOM weights ("random weights, timing only"): the figures are speeds, never
-results.
+IBVS law, and the refine stage with --refine other than none; rendering excluded), on a
+rendered view of the planar-poster scene 2 cm and 5 deg away from the desired pose, for DINOv2
+ViT-{S,B,L,G}/14 x input size x binning beta, the sparse baselines (SIFT, ORB, AKAZE: full
+image, size and beta do not apply) and dense-sift (size x beta). DINOv2 runs with RANDOM
+weights ("random weights, timing only"): the figures are speeds, never results. --refine none
+(the default) times the paper's loop, whatever the library's default refine mode; another mode
+adds its stage to the dense configurations.
 
 Output: JSONL, one line per configuration, appended and flushed as each one finishes, so a
 killed sweep keeps what it timed; configurations already in the file for this machine are
 skipped (--overwrite starts again). Fields: kind ("frame_rate"), method, backbone,
-input_size and beta (null for the sparse baselines), weights, device, repeats, warmup,
+input_size, beta and refine (null for the sparse baselines), weights, device, repeats, warmup,
 control_loop_ms {median, mean, std, min, max}, fps_median, stages_ms (median per stage),
 pairs_median, view, machine {description, host, cpu, cores, platform, python, torch, threads,
 device, device_name}, vitvs_version, timestamp (UTC). `vitvs report DIR` turns the file into
@@ -43,6 +46,7 @@ import torch
 from vitvs_cli import __version__
 from vitvs_cli.controllers import ViTVS, ViTVSConfig
 from vitvs_cli.geometry import make_T
+from vitvs_cli.refine import REFINE_MODES
 from vitvs_cli.sim.poster import PosterRenderer
 from vitvs_cli.sim.scene import DEFAULT_SCENE_FILE, load_scene
 
@@ -71,14 +75,21 @@ def configurations(args) -> list[dict]:
             for b in args.betas:
                 out.append(
                     {"method": "vitvs", "backbone": model_name(m), "input_size": s, "beta": b}
+                    | {"refine": args.refine}
                 )
     for base in args.baselines:
         if base in SPARSE:
-            out.append({"method": base, "backbone": base, "input_size": None, "beta": None})
+            out.append(
+                {"method": base, "backbone": base, "input_size": None, "beta": None}
+                | {"refine": None}
+            )
         elif base == "dense-sift":
             for s in args.sizes:
                 for b in args.betas:
-                    out.append({"method": "vitvs", "backbone": base, "input_size": s, "beta": b})
+                    out.append(
+                        {"method": "vitvs", "backbone": base, "input_size": s, "beta": b}
+                        | {"refine": args.refine}
+                    )
         else:
             sys.exit(f"frame_rate: unknown baseline {base!r} (sift, orb, akaze, dense-sift)")
     return out
@@ -135,6 +146,7 @@ def time_one(cfg: dict, desired, current, K, args) -> dict:
         beta=cfg["beta"] if cfg["beta"] is not None else 1,
         weights="random" if dinov2 else None,
         device=device_of(cfg, args),
+        **({"refine": cfg["refine"]} if cfg["refine"] is not None else {}),
     )
     vs = ViTVS(desired.rgb, K, vcfg)
     cuda = args.device.startswith("cuda")
@@ -184,7 +196,7 @@ def _d(v) -> str:
 def _key(rec: dict) -> str:
     return json.dumps(
         [rec["machine"]["description"], rec["device"]]
-        + [rec.get(k) for k in ("method", "backbone", "input_size", "beta")]
+        + [rec.get(k) for k in ("method", "backbone", "input_size", "beta", "refine")]
     )
 
 
@@ -201,6 +213,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="torch/OpenCV threads")
     ap.add_argument("--device", default="cpu", help="torch device of the dense backbones")
     ap.add_argument("--out", type=Path, default=Path("runs/frame_rate/frame_rate.jsonl"))
+    ap.add_argument(
+        "--refine", default="none", choices=REFINE_MODES, help="dense rows (none: the paper's)"
+    )
     ap.add_argument("--overwrite", action="store_true", help="start the file again")
     ap.add_argument("--dry-run", action="store_true", help="list the configurations only")
     args = ap.parse_args()

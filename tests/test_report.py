@@ -666,6 +666,19 @@ def test_frame_rate_table_is_one_over_the_median(tmp_path):
     assert float(rows[("orb", "", "")]["fps"]) == pytest.approx(125.0)
 
 
+def test_frame_rate_rows_with_a_refine_stage_are_their_own_rows(tmp_path):
+    """commands/frame_rate.py --refine MODE times the step with that stage: a row of its own,
+    named in the table, never the replacement of the paper's loop (absent refine = none)."""
+    f = tmp_path / "frame_rate.jsonl"
+    local = timing("dense-sift", 224, 0, 30.0) | {"refine": "local"}
+    none = timing("dense-sift", 224, 0, 25.0) | {"refine": "none"}  # = the older line's key
+    f.write_text("".join(json.dumps(t) + "\n" for t in TIMINGS + [local, none]))
+    t = frame_rate_tables(read_timings([f], []), [])
+    assert "| dense-sift, refine local | 224 | 0 |" in t["md"]
+    fps = [float(r["fps"]) for r in csv_rows(t["csv"]) if r["backbone"] == "dense-sift"]
+    assert sorted(fps) == pytest.approx([1000 / 30.0, 1000 / 25.0], rel=1e-4)  # 20 ms: replaced
+
+
 # Every output --------------------------------------------------------------------------------
 def test_every_table_and_plot_is_written_and_shown_in_index(tmp_path, capsys):
     logs = tmp_path / "logs"

@@ -555,6 +555,7 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
 #: a frame-rate record's fields that its table and plot sort and group by (null allowed:
 #: input_size and beta of a sparse baseline)
 _TIMING_KINDS = {"method": (str,), "backbone": (str,), "input_size": (int,), "beta": (int,)}
+_TIMING_KINDS["refine"] = (str,)  # frame_rate.py's --refine (absent before it: "none")
 
 
 def read_timings(files: list[Path], notes: list[str]) -> list[dict]:
@@ -580,7 +581,7 @@ def read_timings(files: list[Path], notes: list[str]) -> list[dict]:
             key = json.dumps(
                 [_machine(rec)]
                 + [rec.get(k) for k in ("method", "backbone", "input_size", "beta")]
-                + [rec.get("weights"), rec.get("device")]
+                + [rec.get("weights"), rec.get("device"), rec.get("refine") or "none"]
             )
             latest[key] = {**rec, "_file": str(f)}
     return list(latest.values())

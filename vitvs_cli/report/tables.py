@@ -546,7 +546,10 @@ def frame_rate_tables(timings: list[dict], groups: list[ServoGroup]) -> dict:
         ]
         for r in sorted(timings, key=_timing_sort):
             ms = float(r["control_loop_ms"]["median"])
-            cells = [_machine(r), r["backbone"], _dash(r.get("input_size")), _dash(r.get("beta"))]
+            refine = r.get("refine")  # frame_rate.py's --refine; absent in older lines
+            name = f"{r['backbone']}, refine {refine}" if refine not in (None, "none") else None
+            cells = [_machine(r), name or r["backbone"]]
+            cells += [_dash(r.get("input_size")), _dash(r.get("beta"))]
             cells += [
                 r.get("weights") or "-",
                 f"{ms:.1f}",
@@ -572,8 +575,8 @@ def frame_rate_tables(timings: list[dict], groups: list[ServoGroup]) -> dict:
         md.append("")
         md.append(
             "Control loop: one ViTVS.step (features of the current frame, matching, IBVS "
-            "law) on a rendered poster view; rendering excluded. DINOv2 with random "
-            "weights: timing only."
+            "law, and the refine stage where the backbone names one) on a rendered poster "
+            "view; rendering excluded. DINOv2 with random weights: timing only."
         )
     servo = []
     for g in groups:
