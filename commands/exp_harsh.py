@@ -1,6 +1,7 @@
 """Experiment driver for issue 10 section 4 (why servo-sim is harsher than the authors'
 Gazebo benchmark). NOT part of the product: it monkeypatches servo-sim for one process and then
 runs the ordinary CLI, so every hypothesis is a named switch here, not a change in vitvs_cli.
+The patches reach this process only: servo-sim must run with --workers 1 (refused otherwise).
 
     PYTHONPATH=$PWD python commands/exp_harsh.py [SWITCHES] -- servo-sim --method orb ...
 
@@ -40,6 +41,12 @@ def main(argv: list[str]) -> None:
     p.add_argument("--seeded-textures", action="store_true")
     p.add_argument("--divergence", default=None)
     a = p.parse_args(argv[:i])
+    rest = argv[i + 1 :]
+    workers = [rest[k + 1] for k, x in enumerate(rest[:-1]) if x == "--workers"]
+    workers += [x.split("=", 1)[1] for x in rest if x.startswith("--workers=")]
+    if any(w != "1" for w in workers):
+        # the switches patch this process only; spawned workers would import vitvs_cli afresh
+        raise SystemExit("exp_harsh: servo-sim must run with --workers 1 (patches stay here)")
 
     from vitvs_cli.sim import poster as poster_mod
 

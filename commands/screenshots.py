@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -69,17 +70,24 @@ def _servo(path: Path) -> Path:
     return next((d / "rrd").glob("*.rrd"))  # the one run
 
 
+def close_start_scene(text: str) -> str:
+    """grasp.toml's text with tests/test_grasp.py's close start (placement and start camera)."""
+    for key, value in (  # test_grasp._close_start's overrides, whatever the file's values
+        ("x_m", "[0.49, 0.51]"),
+        ("y_m", "[-0.02, 0.02]"),
+        ("yaw_deg", "[-8.0, 8.0]"),
+        ("camera_xyz_m", "[0.53, 0.03, 0.36]"),
+        ("camera_yaw_deg", "6.0"),
+    ):
+        text, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.MULTILINE)
+        if n != 1:  # the scene file changed shape: say so rather than shoot the full scene
+            raise SystemExit(f"screenshots: grasp.toml has {n} lines '{key} = ...', expected 1")
+    return text
+
+
 def _grasp(d: Path) -> Path:
     # grasp: the CI-sized trial of tests/test_grasp.py, through the CLI
-    text = (ROOT / "assets" / "scenes" / "grasp.toml").read_text()
-    for a, b in (
-        ("x_m = [0.42, 0.58]", "x_m = [0.49, 0.51]"),
-        ("y_m = [-0.15, 0.15]", "y_m = [-0.02, 0.02]"),
-        ("yaw_deg = [-180.0, 180.0]", "yaw_deg = [-8.0, 8.0]"),
-        ("camera_xyz_m = [0.5, 0.0, 0.42]", "camera_xyz_m = [0.53, 0.03, 0.36]"),
-        ("camera_yaw_deg = 45.0", "camera_yaw_deg = 6.0"),
-    ):
-        text = text.replace(a, b)
+    text = close_start_scene((ROOT / "assets" / "scenes" / "grasp.toml").read_text())
     (d / "grasp.toml").write_text(text)
     g = d / "grasp"
     shutil.rmtree(g, ignore_errors=True)  # grasp-sim would skip a trial already done

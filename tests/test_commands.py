@@ -363,3 +363,42 @@ def test_exp_harsh_seeded_textures_runs_a_perturbed_row_on_per_run_seeds(tmp_pat
     (rec,) = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
     img, _ = perturb_float(SceneConfig().load_texture(), item_seed(1_000_003, 0))
     assert rec["perturb_wrapped_fraction"] == pytest.approx(out_of_range_fraction(img))
+
+
+def test_frame_rate_times_the_papers_loop_unless_told(tmp_path):
+    """Its dense rows pass refine none (the library's default refine mode is local since
+    2026-12-18) and record it, and the mode is part of the key that skips timed rows."""
+    import argparse
+
+    fr = load_script("frame_rate")
+    args = argparse.Namespace(models=["s"], sizes=[224], betas=[0], baselines=["orb", "dense-sift"])
+    rows = fr.configurations(argparse.Namespace(**vars(args), refine="none"))
+    assert [r["refine"] for r in rows] == ["none", None, "none"]
+    local = fr.configurations(argparse.Namespace(**vars(args), refine="local"))
+    mach = {"machine": {"description": "m"}, "device": "cpu"}
+    assert fr._key(rows[0] | mach) != fr._key(local[0] | mach)
+
+
+def test_screenshots_grasp_scene_is_test_grasps_close_start(tmp_path):
+    """The grasp screenshot's scene file gets the close start of tests/test_grasp.py; the old
+    text replacements stopped matching when grasp.toml changed and the full scene was shot."""
+    from vitvs_cli.sim.grasp.scene import default_scene, load_grasp_scene
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "assets" / "scenes" / "grasp.toml").read_text()
+    (tmp_path / "grasp.toml").write_text(load_script("screenshots").close_start_scene(text))
+    got = load_grasp_scene(tmp_path / "grasp.toml").to_dict()
+    s = default_scene("grasp")
+    s = s.with_overrides("placement", x_m=(0.49, 0.51), y_m=(-0.02, 0.02), yaw_deg=(-8.0, 8.0))
+    want = s.with_overrides("start", camera_xyz_m=(0.53, 0.03, 0.36), camera_yaw_deg=6.0).to_dict()
+    assert got["placement"] == want["placement"] and got["start"] == want["start"]
+    assert got["placement"] != default_scene("grasp").to_dict()["placement"]
+    with pytest.raises(SystemExit, match="camera_yaw_deg"):
+        load_script("screenshots").close_start_scene(text.replace("camera_yaw_deg", "yaw_cam"))
+
+
+def test_exp_harsh_refuses_workers_its_patches_cannot_reach():
+    harsh = load_script("exp_harsh")
+    for argv in (["--workers", "2"], ["--workers=2"]):
+        with pytest.raises(SystemExit, match="--workers 1"):
+            harsh.main(["--seeded-textures", "--", "servo-sim", *argv])
