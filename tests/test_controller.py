@@ -17,20 +17,28 @@ def test_step_returns_twist_and_diagnostics(pair, cam):
     assert len(out.correspondences) == 24
     assert out.error_norm > 0
     assert {"preprocess", "backbone", "binning", "matching", "control"} <= set(out.timings)
-    # the same image gives zero error and zero twist
+    # the same image gives zero error and a zero raw twist; the filtered one keeps (1 - alpha)
+    # of the last step's (the EMA's memory)
     still = vs.step(d, np.full(d.shape[:2], 0.6, np.float32))
     assert still.error_norm == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(still.ibvs.raw_twist, 0.0, atol=1e-12)
+    np.testing.assert_allclose(still.twist, (1.0 - CFG.alpha) * out.twist, atol=1e-12)
 
 
 def test_reset_reproduces_a_run(pair, cam):
     d, c, _ = pair
     depth = np.full(c.shape[:2], 0.6, np.float32)
     vs = ViTVS(d, cam, CFG)
-    a = [vs.step(c, depth).twist for _ in range(3)]
+    steps = [vs.step(c, depth) for _ in range(3)]
+    a = [s.twist for s in steps]
     vs.reset()
     b = [vs.step(c, depth).twist for _ in range(3)]
     np.testing.assert_allclose(a, b)
-    assert not np.allclose(a[0], a[1])  # the filter carries state between steps
+    # the filter carries state between steps: v_k = alpha raw_k + (1 - alpha) v_{k-1}
+    for prev, now in zip(steps[:-1], steps[1:], strict=True):
+        want = CFG.alpha * now.ibvs.raw_twist + (1.0 - CFG.alpha) * prev.twist
+        np.testing.assert_allclose(now.twist, want, atol=1e-12)
+        assert not np.allclose(now.twist, now.ibvs.raw_twist)
 
 
 def test_rotation_compensation_through_controller(pair, cam):
@@ -164,7 +172,7 @@ def test_the_paper_score_is_the_authors(pair, cam):
     controller's seed, quarter turns within the image size): the library's dense form, with
     which the golden records of the paper's method were made."""
     d, _, _ = pair
-    cfg = CFG.replace(rotation_score="paper")
+    cfg = CFG.replace(rotation_score="paper", seed=7)  # seeds 0 and 7 draw different pairs
     vs = ViTVS(d, cam, cfg)
     rc = cfg.rotation
     assert (rc.score, rc.scoring_pairs, rc.keep_quarter_turn_size) == ("paper", 48, True)
@@ -172,8 +180,9 @@ def test_the_paper_score_is_the_authors(pair, cam):
     res = vs.compensate_rotation(current)
     assert res.score == "paper" and res.angle_deg == -90.0
     ex = DenseExtractor(vs.extractor.backbone, cfg.beta)
-    legacy = compensate_rotation(ex, ex.describe([d]), current)
+    legacy = compensate_rotation(ex, ex.describe([d]), current, seed=7)
     assert res.scores == legacy.scores
+    assert compensate_rotation(ex, ex.describe([d]), current).scores != res.scores  # seed 0
     # K = 0 falls back to the controller's num_pairs
     assert cfg.replace(rotation_pairs=0).rotation.scoring_pairs == cfg.num_pairs
 

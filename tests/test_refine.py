@@ -272,12 +272,13 @@ def test_guided_rejects_a_planted_outlier_and_a_copied_region(dense_sift):
     err = np.linalg.norm(fine.current_px - textures.project_homography(H, fine.desired_px), axis=1)
     # within the 2 px of the final consistency check; a copied or planted pair is >= 150 px off
     assert np.median(err) < 0.5 and err.max() < 2.5, err
-    in_copy = (fine.current_px[:, 0] >= 400) & (fine.current_px[:, 0] < 470)
-    in_copy &= (fine.current_px[:, 1] >= 200) & (fine.current_px[:, 1] < 270)
-    # keypoints whose true position is inside the pasted block may still match there only if
-    # right; none may come from the source of the copy
-    src = textures.project_homography(H, fine.desired_px[in_copy])
-    assert np.all(np.linalg.norm(src - fine.current_px[in_copy], axis=1) < 2.5)
+    x, y = fine.current_px[:, 0], fine.current_px[:, 1]
+    rows = (y >= 200) & (y < 270)
+    in_source, in_copy = rows & (x >= 250) & (x < 320), rows & (x >= 400) & (x < 470)
+    # the source block's content is in the current image twice: its keypoints are matched (at
+    # the source, by err above), and no pair lands on the copy, whose own desired content is
+    # gone (a check that selects pairs, unlike one over the empty set)
+    assert in_source.sum() >= 3 and not in_copy.any(), (in_source.sum(), in_copy.sum())
     assert set(res.timings) == {"refine_homography", "refine_detect", "refine_match"}
 
 

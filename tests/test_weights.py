@@ -429,3 +429,7 @@ def test_every_command_runs_unchanged_with_the_default_backbone_once_weights_are
     for d in ("s", "g"):
         text = (tmp_path / d / "config.json").read_text()
         assert '"backbone": "dinov2_vits14"' in text and json.dumps(str(cached)) in text
+    import numpy as np
+
+    text = str(np.load(tmp_path / "m.npz")["config"])  # match's summary of what it ran
+    assert '"backbone": "dinov2_vits14"' in text and json.dumps(str(cached)) in text
