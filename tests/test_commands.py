@@ -335,6 +335,13 @@ def test_coffee_poster_writes_the_photo_once(tmp_path):
     assert mod.main([str(out)]) == 0 and out.stat().st_mtime_ns == before  # kept as it is
     assert sorted(p.name for p in out.parent.iterdir()) == ["poster_coffee.png"]
     assert mod.main([]) == 2
+    # the pixels of the stored `coffee` rows (so their records resume on this poster)
+    from vitvs_cli.sim.scene import SceneConfig
+
+    root = Path(__file__).resolve().parents[1]
+    stored = root / "assets" / "measured" / "refine" / "coffee_none_local" / "config.json"
+    want = json.loads(stored.read_text())["scene"]["poster_image_sha256"]
+    assert SceneConfig().with_overrides(poster_image=out).poster_sha256() == want
 
 
 def test_exp_harsh_seeded_textures_runs_a_perturbed_row_on_per_run_seeds(tmp_path):
