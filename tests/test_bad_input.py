@@ -641,9 +641,9 @@ def test_unknown_names_suggest_the_close_name_or_list_the_known(unknown, known, 
 
 
 def test_report_gets_past_odd_records_it_can_read(broken, tmp_path, capfd):
-    """Records that are not wrong but odd: a run timed at 0 ms per step (no frame rate from
-    it), configurations differing in alpha where one has none (no alpha family), unreadable
-    trajectories (a note each, left out of the plots): the report is written."""
+    """Records that are not wrong but odd: a run timed at 0 ms per step (once a division by
+    zero), configurations differing in alpha where one has none, unreadable trajectories: the
+    report is written, with a note per unreadable trajectory and no traceback."""
     rec = _records(broken / "runs_ok")[0]
     d = tmp_path / "in"
     for dt, name in enumerate(("zero_ms", "a1", "a2", "traj_str", "traj_empty"), 2):
