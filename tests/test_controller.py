@@ -406,6 +406,15 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
     for bad in (K[:2], K + np.array([[0, 1.0, 0], [0, 0, 0], [0, 0, 0]])):
         with pytest.raises(ConfigError, match="camera matrix"):
             Intrinsics.from_matrix(bad, 320, 240)
+    # the matrix given to the constructor itself: pointed to from_matrix (not a TypeError)
+    for call in (lambda: Intrinsics(K), lambda: Intrinsics(K, 320, 240), lambda: Intrinsics(fx=K)):
+        with pytest.raises(ConfigError, match=r"use Intrinsics.from_matrix\(K, width, height\)"):
+            call()
+    import copy
+    import pickle
+
+    k = Intrinsics(**good)  # copies and pickles (multiprocessing) still build it
+    assert pickle.loads(pickle.dumps(k)) == k == copy.deepcopy(k)
 
 
 def test_the_readme_robot_loop_runs_as_written_and_converges():

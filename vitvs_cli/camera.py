@@ -34,6 +34,17 @@ class Intrinsics:
     width: int
     height: int
 
+    def __new__(cls, *args, **kwargs):
+        # Intrinsics(K) with a camera matrix: say where a matrix goes, not the generated
+        # __init__'s "missing 5 required positional arguments"
+        first = args[0] if args else kwargs.get("fx")
+        if isinstance(first, np.ndarray | list | tuple) and np.ndim(first) >= 1:
+            raise ConfigError(
+                "intrinsics: fx must be a number; for a camera matrix use "
+                "Intrinsics.from_matrix(K, width, height)"
+            )
+        return super().__new__(cls)
+
     def __post_init__(self) -> None:
         vals = (self.fx, self.fy, self.cx, self.cy)
         for k, v in zip(("fx", "fy", "cx", "cy"), vals, strict=True):

@@ -76,7 +76,7 @@ Refine = Annotated[
         "--refine",
         metavar="MODE",
         help="refine the dense pairs below the patch grid: none (the paper's method), subpatch, "
-        "stride, local, guided  [default: local; none with a sparse --backbone/--method]",
+        "stride, local, guided  [default: local; none with a sparse backbone: sift, orb, akaze]",
         show_default=False,
     ),
 ]
