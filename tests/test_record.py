@@ -53,7 +53,11 @@ def _pose(x: float) -> np.ndarray:
 def _step(seed: int, ok: bool = True):
     rng = np.random.default_rng(seed)
     return SimpleNamespace(
-        correspondences=_corr(seed), ok=ok, error_norm=float(rng.random()), twist=rng.normal(size=6)
+        correspondences=_corr(seed),
+        ok=ok,
+        error_norm=float(rng.random()),
+        twist=rng.normal(size=6),
+        pixel_error_px=100.0 + seed,  # a pixel figure, apart from the normalised error_norm
     )
 
 
@@ -266,6 +270,10 @@ def test_loop_one_step_per_iteration_and_the_last_always_logged(tmp_path, kind, 
     # iteration 1 had no usable step: no feature error there
     fe = [t for t, _ in read_rows(path, "/curves/feature_error", "Scalars:scalars")]
     assert fe == [i for i in range(n) if kind == "grasp" or i != 1]
+    # the median pair distance in pixels beside it, its own series (not the normalised |e|)
+    px = read_rows(path, "/curves/pixel_error_px", "Scalars:scalars")
+    assert [t for t, _ in px] == fe
+    assert [float(np.ravel(v)[0]) for _, v in px] == [100.0 + t for t in fe]
     # images every 5 iterations and the last one; the trajectory every iteration, complete
     img = [t for t, _ in read_rows(path, "/world/camera/image", "EncodedImage:blob")]
     assert img == sorted({*range(0, n, 5), n - 1})
@@ -369,7 +377,11 @@ def test_nothing_matched_and_grey_images_are_recorded(tmp_path):
     path = tmp_path / "e.rrd"
     rec = ServoRecording(path, _servo_scene(), _image(1, 64, 48), _image(2)[:, :, 0], _pose(0.0))
     lost = SimpleNamespace(
-        correspondences=Correspondences.empty(), ok=False, error_norm=np.nan, twist=np.zeros(6)
+        correspondences=Correspondences.empty(),
+        ok=False,
+        error_norm=np.nan,
+        twist=np.zeros(6),
+        pixel_error_px=np.nan,
     )
     for it in range(3):
         rec.step(it, _pose(0.1), SimpleNamespace(rgb=_image(3)[:, :, 1]), lost)
@@ -379,5 +391,6 @@ def test_nothing_matched_and_grey_images_are_recorded(tmp_path):
         (2, []),
     ]
     assert read_rows(path, "/curves/feature_error", "Scalars:scalars") == []
+    assert read_rows(path, "/curves/pixel_error_px", "Scalars:scalars") == []
     assert [t for t, _ in read_rows(path, "/curves/pairs", "Scalars:scalars")] == [0, 1, 2]
     assert _image_size(path, "/world/camera/pair/desired") == (W, H)

@@ -459,7 +459,16 @@ def loop_blueprint(
             **one,
         ),
         rrb.TimeSeriesView(
-            name="feature error (px)", origin=curves, contents=[f"{curves}/feature_error"], **one
+            name="feature error |e| (normalised image coords)",
+            origin=curves,
+            contents=[f"{curves}/feature_error"],
+            **one,
+        ),
+        rrb.TimeSeriesView(
+            name="pair distance (px, median)",
+            origin=curves,
+            contents=[f"{curves}/pixel_error_px"],
+            **one,
         ),
         rrb.TimeSeriesView(
             name="twist linear vx vy vz (m/s)",
@@ -535,8 +544,9 @@ class LoopRecording(Recording):
         world/pose                     current pose axes, every `record_every` steps
         world/trajectory               camera centres so far, every `record_every` steps
         world/reference                the PBVS reference path (reference())
-        curves/translation_error_m, curves/rotation_error_deg, curves/feature_error,
-        curves/pairs, curves/twist/{vx, vy, vz, wx, wy, wz}   one row per iteration
+        curves/translation_error_m, curves/rotation_error_deg, curves/feature_error (|e|,
+        normalised image coords), curves/pixel_error_px (median pair distance), curves/pairs,
+        curves/twist/{vx, vy, vz, wx, wy, wz}   one row per iteration
         run/summary                    the run's record (summary()), or what the loop saw
     The camera, its image and the pair entities are logged together every `image_every`
     iterations, so an image always sits on the frustum it was taken from; the pose and the
@@ -572,7 +582,8 @@ class LoopRecording(Recording):
         names = {
             "translation_error_m": "translation error (m)",
             "rotation_error_deg": "rotation error (deg)",
-            "feature_error": "feature error (px)",
+            "feature_error": "feature error |e| (normalised)",
+            "pixel_error_px": "pair distance (px, median)",
             "pairs": "pairs",
         }
         for e, n in names.items():
@@ -601,6 +612,8 @@ class LoopRecording(Recording):
         self._pending = None if (images and pose) else (it, T_world_cam, rgb, corr, pose, images)
         if step.ok:
             self.scalar("curves/feature_error", step.error_norm)
+            if np.isfinite(px := step.pixel_error_px):
+                self.scalar("curves/pixel_error_px", px)
         self.scalar("curves/pairs", len(corr))
         for name, v in zip(TWIST, step.twist, strict=True):
             self.scalar(f"curves/twist/{name}", v)
@@ -609,7 +622,8 @@ class LoopRecording(Recording):
         self.scalar("curves/rotation_error_deg", np.degrees(r))
         self._seen = {
             "iterations logged": it + 1,
-            "last feature error (px)": float(step.error_norm) if step.ok else None,
+            "last feature error |e| (normalised)": float(step.error_norm) if step.ok else None,
+            "last pair distance (px)": float(step.pixel_error_px) if step.ok else None,
             "last pairs": len(corr),
             "last translation error (m)": float(t),
             "last rotation error (deg)": float(np.degrees(r)),
