@@ -68,11 +68,9 @@ from vitvs_cli.sim.perturb import MODES, AuthorsTextures, perturb
 from vitvs_cli.sim.poses import benchmark_poses
 from vitvs_cli.sim.poster import TEXTURE_FILTERS, PosterRenderer
 from vitvs_cli.sim.scene import load_scene
-from vitvs_cli.sim.servo_run import RolledViews
+from vitvs_cli.sim.servo_run import RolledViews, strict_perturb_seed
 
 WAYS = ("image", "roll")
-#: The offset servo-sim adds to its seed for the per-run perturbation seeds (--protocol strict).
-PERTURB_SEED_OFFSET = 1_000_003
 
 
 def is_wrong(angle_deg: float, true_deg: float) -> bool:
@@ -230,7 +228,7 @@ def main(argv: list[str] | None = None) -> None:
             return renderer
         if args.perturb_source == "authors":
             return renderer.with_texture(streams[pmode].get(i))
-        seed = item_seed(args.seed + PERTURB_SEED_OFFSET, i)
+        seed = strict_perturb_seed(args.seed, i)
         return renderer.with_texture(perturb(texture, seed, mode=pmode))
 
     rows, records = [], []

@@ -77,7 +77,6 @@ def main(argv: list[str]) -> None:
         sparse.AUTHORS_MAX_FEATURES["orb"] = a.orb_features
 
     if a.seeded_textures:
-        from vitvs_cli.runs import item_seed
         from vitvs_cli.sim import servo_run
         from vitvs_cli.sim.perturb import out_of_range_fraction, perturb_float, to_uint8
 
@@ -89,7 +88,7 @@ def main(argv: list[str]) -> None:
 
             def get_detailed(self, k):
                 # the seed --protocol strict gives run k (servo_run.run_one)
-                img, _ = perturb_float(self.texture, item_seed(self.seed + 1_000_003, int(k)))
+                img, _ = perturb_float(self.texture, servo_run.strict_perturb_seed(self.seed, k))
                 return to_uint8(img, self.mode), out_of_range_fraction(img)
 
             def get(self, k):

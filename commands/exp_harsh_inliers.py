@@ -17,6 +17,7 @@ from vitvs_cli.sim.perturb import AuthorsTextures, perturb
 from vitvs_cli.sim.poses import benchmark_poses
 from vitvs_cli.sim.poster import PosterRenderer
 from vitvs_cli.sim.scene import SceneConfig
+from vitvs_cli.sim.servo_run import strict_perturb_seed
 
 poster = sys.argv[1] if len(sys.argv) > 1 else "/tmp/authors_poster.png"
 N = int(sys.argv[2]) if len(sys.argv) > 2 else 20
@@ -30,7 +31,8 @@ texs = {
     "clean": [tex] * N,
     "authors": [wrap.get(i) for i in range(N)],
     "clipped": [clip.get(i) for i in range(N)],
-    "seeded": [perturb(tex, 1000 + i, mode="authors") for i in range(N)],
+    # servo-sim's per-run seeds under --protocol strict (seed 0), as exp_harsh --seeded-textures
+    "seeded": [perturb(tex, strict_perturb_seed(0, i), mode="authors") for i in range(N)],
 }
 GAIN, NOISE = 1.32, 0.007 * 255
 

@@ -72,6 +72,12 @@ __all__ = [
 ROLL_SCORING_PAIRS = 48
 
 
+def strict_perturb_seed(seed: int, run_id: int) -> int:
+    """The perturbation seed of run `run_id` under --protocol strict (a texture drawn per run,
+    not the authors' stream): every script that draws "servo-sim's seeded textures" uses it."""
+    return item_seed(seed + 1_000_003, run_id)
+
+
 def stop_rules(cfg: ServoConfig, method: str | None = None) -> StopRules:
     """The stop rules of cfg's protocol for its method (or `method`: "pbvs" for the reference)."""
     return cfg.stop_rules(method)
@@ -255,7 +261,7 @@ def run_one(world: World, run_id: int, T_start: np.ndarray, recorder=None) -> It
     elif cfg.perturb:
         from .perturb import out_of_range_fraction, perturb_float, to_uint8
 
-        perturb_seed = item_seed(cfg.seed + 1_000_003, run_id)
+        perturb_seed = strict_perturb_seed(cfg.seed, run_id)
         img, _ = perturb_float(world.texture, perturb_seed)
         wrapped = out_of_range_fraction(img)
         renderer = renderer.with_texture(to_uint8(img, cfg.perturb))
