@@ -670,3 +670,15 @@ def test_report_gets_past_odd_records_it_can_read(broken, tmp_path, capfd):
     for name in ("traj_str", "traj_empty"):
         assert f"{name}/traj/{traj[0].name}: unreadable trajectory" in err
     assert (tmp_path / "rep" / "index.md").is_file()
+
+
+@pytest.mark.parametrize("value", [0, -1, True, 1.5, "2", None])
+def test_record_every_is_checked_alike_by_both_simulators(value):
+    """servo-sim's and grasp-sim's runs share one check (a string or float reached grasp-sim's
+    `< 1` as a TypeError before)."""
+    from vitvs_cli.errors import ConfigError
+    from vitvs_cli.runs import check_record_every
+
+    with pytest.raises(ConfigError, match=r"--record-every must be an integer >= 1, got "):
+        check_record_every(value)
+    check_record_every(3)

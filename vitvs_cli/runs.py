@@ -346,6 +346,12 @@ def _undo_empty_start(out: Path, created_dir: bool, created_cfg: bool, log: Path
 _CONTROLLER_MARK = "rotation_score"
 
 
+def check_record_every(value) -> None:
+    """--record-every of servo-sim and grasp-sim: an integer >= 1, else a ConfigError."""
+    if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
+        raise ConfigError(f"--record-every must be an integer >= 1, got {value!r}")
+
+
 def with_added_options(cfg):
     """A config.json object (or a section of one) with config.ADDED_OPTIONS filled into every
     nested section that holds controller options and lacks them; a copy, cfg is unchanged."""

@@ -44,7 +44,7 @@ from ..geometry import apply_camera_twist, closest_roll_deg, pose_error, roll, w
 from ..ibvs import EmaFilter, clamp_twist
 from ..records import STOP_REASONS, ServoRunRecord, rotation_record
 from ..refine import RefineTally
-from ..runs import BatchResult, ItemResult, item_seed, run_batch
+from ..runs import BatchResult, ItemResult, check_record_every, item_seed, run_batch
 from .metrics import run_metrics
 from .poses import benchmark_poses
 from .poster import PosterRenderer
@@ -421,10 +421,7 @@ class ServoExperiment:
     def __post_init__(self) -> None:
         if not (1 <= self.n_poses <= 500):
             raise ConfigError(f"--poses must be 1..500, got {self.n_poses}")
-        if isinstance(self.record_every, bool) or not (
-            isinstance(self.record_every, int) and self.record_every >= 1
-        ):
-            raise ConfigError(f"--record-every must be an integer >= 1, got {self.record_every}")
+        check_record_every(self.record_every)
 
     @property
     def label(self) -> str:

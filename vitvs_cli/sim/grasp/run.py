@@ -26,7 +26,7 @@ import numpy as np
 from ... import __version__
 from ...errors import ConfigError
 from ...records import GraspTrialRecord
-from ...runs import BatchResult, ItemResult, log_file, read_records, run_batch
+from ...runs import BatchResult, ItemResult, check_record_every, log_file, read_records, run_batch
 from ...summary import table2
 from .objects import GENERATOR_VERSION, fingerprint
 from .scene import GraspScene
@@ -72,8 +72,7 @@ class GraspExperiment:
     def __post_init__(self) -> None:
         if not trial_plan(self.scene):
             raise ConfigError("no trials to run (every instance has 0 trials)")
-        if self.record_every < 1:
-            raise ConfigError(f"--record-every must be >= 1, got {self.record_every}")
+        check_record_every(self.record_every)
 
     @property
     def label(self) -> str:
