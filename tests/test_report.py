@@ -344,6 +344,24 @@ def test_paired_counts_runs_of_rows_with_the_same_starts(tmp_path):
     assert paired_table(groups) is None
 
 
+def test_paired_p_is_mcnemars_exact_two_sided_value(tmp_path):
+    """Known answer: 7 discordant runs all one way give p = 2 * 0.5**7 = 0.015625 (exact,
+    two-sided); one the other way, 2 * (1 + 8) / 2**8 = 0.0703125."""
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    for flip, want in ((False, 0.015625), (True, 0.0703125)):
+        conv = {"o": [1] * 8 + [0, 0], "a": [1] + [0] * 9}
+        if flip:
+            conv["a"][9] = 1  # one run only akaze converges
+        for name, cfg in (("o", orb), ("a", akaze)):
+            rows = [(bool(c), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for c in conv[name]]
+            make_run_dir(tmp_path / str(flip) / name, cfg, make_records(cfg, rows), traj=False)
+        groups, _ = groups_of(tmp_path / str(flip))
+        (row,) = csv_rows(paired_table(groups)["csv"])
+        only = {row["row_a"]: row["a_only"], row["row_b"]: row["b_only"]}
+        assert sorted(only.values()) == (["1", "7"] if flip else ["0", "7"])
+        assert float(row["p_mcnemar"]) == pytest.approx(want, rel=1e-6)
+
+
 def test_precision_cost_needs_the_same_configuration_without_refinement(tmp_path):
     fine = ServoConfig(method="vitvs", backbone="dense-sift", refine="local")
     other = ServoConfig(method="vitvs", backbone="dense-sift", refine="none", perturb="authors")
