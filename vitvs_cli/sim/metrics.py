@@ -97,7 +97,6 @@ def run_metrics(
     T_goal: np.ndarray,
     reference: np.ndarray | None,
     ape_reference: str = "pbvs",
-    fraction: float = 0.1,
     skip: int = 0,
 ) -> dict:
     """Metrics of one run. poses (N+1, 4, 4) from the sampled start; reference: PBVS poses.
@@ -110,6 +109,7 @@ def run_metrics(
     its own) over the poses after each control step, as the authors' scripts log them
     (`lowest_position_error`, `lowest_orientation_error`) and their eval_conv_pose.py reports
     them for the converged runs; None for a run without a step.
+    Convergence is not judged here: the protocol's stop rules do (protocol.StopRules).
     """
     t0, r0 = pose_error(poses[0], T_goal)
     t1, r1 = pose_error(poses[-1], T_goal)
@@ -119,7 +119,6 @@ def run_metrics(
         "initial_error_deg": float(np.degrees(r0)),
         "end_error_mm": 1000.0 * float(t1),
         "end_error_deg": float(np.degrees(r1)),
-        "converged": bool(t1 < fraction * t0 and r1 < fraction * r0),
         "path_length_m": path_length(poses),
         "lowest_error_mm": 1000.0 * float(min(t for t, _ in stepped)) if stepped else None,
         "lowest_error_deg": float(np.degrees(min(r for _, r in stepped))) if stepped else None,
