@@ -1001,6 +1001,27 @@ def test_grasp_precision_per_column_with_the_cost_of_refinement(tmp_path):
     assert "| orb | 1/1 | 0 | 0 | - | - | - | - | - |" in bare["md"]
 
 
+def test_grasp_cost_compares_the_trials_both_columns_have(tmp_path):
+    """A refined column with more trials than its --refine none column (a longer sitting):
+    the cost is over the trials both have, as servo-sim's rows are paired by run."""
+
+    def t(i, ms, refine=10.0):
+        return {**trial(i, "mug", "mug", "dense-sift", True),
+                "time_per_iteration_ms": {"features": ms, "refine": refine}}  # fmt: skip
+
+    a = grasp_dir(tmp_path / "none", [t(0, 30.0, 0.0), t(1, 30.0, 0.0)])
+    b = grasp_dir(tmp_path / "local", [t(0, 30.0), t(1, 30.0), t(2, 300.0), t(3, 300.0)],
+                  refine="local")  # fmt: skip
+    p = grasp_precision_table(read_trials([a / "trials.jsonl", b / "trials.jsonl"], []))
+    rows = {r["column"]: r for r in csv_rows(p["csv"])}
+    # trials 0 and 1: 40 ms refined against 30 (the medians over all trials: 175 / 30)
+    assert float(rows["dense-sift, refine local"]["cost"]) == pytest.approx(40 / 30, rel=1e-4)
+    c = grasp_dir(tmp_path / "seed1", [t(0, 300.0), t(1, 300.0)], seed=1, refine="local")
+    p = grasp_precision_table(read_trials([a / "trials.jsonl", c / "trials.jsonl"], []))
+    (row,) = [r for r in csv_rows(p["csv"]) if r["column"] != "dense-sift"]
+    assert row["cost"] == ""  # another seed: other trials, nothing to compare with
+
+
 # Records and config.json that would break a table later: refused when read -----------------
 @pytest.mark.parametrize(
     "field, value, message",

@@ -533,7 +533,7 @@ def read_trials(files: list[Path], notes: list[str]) -> list[dict]:
             seen.add(ident)
             col = (key, backbone)
             columns.setdefault(col, (backbone, {} if cfg is None else _dotted(cfg)))
-            out.append({**rec, "task": task, "_file": str(f), "_col": col})
+            out.append({**rec, "task": task, "_file": str(f), "_col": col, "_seed": ident[1]})
     if dup:
         notes.append(
             f"{dup} duplicate grasp-sim trial(s) (same configuration, seed, backbone, object "

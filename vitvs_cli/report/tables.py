@@ -250,7 +250,12 @@ def _shared_cost(g: ServoGroup, base: ServoGroup) -> tuple[float, int]:
                 out[json.dumps(r.get("_seed")), r["run"]] = v
         return out
 
-    a, b = ctl(g.records), ctl(base.records)
+    return _paired_cost(ctl(g.records), ctl(base.records))
+
+
+def _paired_cost(a: dict, b: dict) -> tuple[float, int]:
+    """(median of a's times over the median of b's, how many) on the keys both have: the
+    same runs (servo-sim) or trials (grasp-sim), so rows of other lengths compare alike."""
     shared = sorted(a.keys() & b.keys())
     if not shared:
         return float("nan"), 0
@@ -432,7 +437,8 @@ def grasp_precision_table(trials: list[dict]) -> dict:
     the servo stopped, the final grasp-pose error (fingertips and tilt over the executed
     grasps), the camera's end error and the controller's time per stage; "cost" is a refined
     column's controller time over that of the same configuration with --refine none, where
-    that column is among the inputs. Older lines without a field give "-"."""
+    that column is among the inputs (medians over the trials both columns have). Older lines
+    without a field give "-"."""
     cols: dict[str, list[dict]] = {}
     keys: dict[str, str | None] = {}
     for t in trials:
@@ -440,6 +446,14 @@ def grasp_precision_table(trials: list[dict]) -> dict:
         cols.setdefault(c, []).append(t)
         keys.setdefault(c, t.get("_config"))
     ctl = {c: _median([_trial_controller_ms(t) for t in ts]) for c, ts in cols.items()}
+    timed = {  # per column: a trial's controller time by the trial's identity
+        c: {
+            (t.get("_seed"), t.get("task"), str(t["category"]), str(t["instance"]), t["trial"]): v
+            for t in ts
+            if (v := _trial_controller_ms(t)) is not None and np.isfinite(v)
+        }
+        for c, ts in cols.items()
+    }
     by_key = {k: c for c, k in keys.items() if k is not None}
     stage_cols = " | ".join(f"{k} ms" for k in CONTROLLER_STAGES)
     md = [
@@ -468,7 +482,7 @@ def grasp_precision_table(trials: list[dict]) -> dict:
         stages = {k: _median([tm.get(k, 0.0) if tm else None for tm in times])
                   for k in CONTROLLER_STAGES}  # fmt: skip
         base = by_key.get(_coarse_trials_key(keys[c]) or "")
-        cost = ctl[c] / ctl[base] if base is not None and ctl[base] else float("nan")
+        cost = _paired_cost(timed[c], timed[base])[0] if base is not None else float("nan")
         own = _median([_own_cost(t) for t in ts])
 
         def ms(v: float) -> str:
@@ -493,10 +507,10 @@ def grasp_precision_table(trials: list[dict]) -> dict:
         "the servo's stop, all trials; median / mean ± std (population). Controller and "
         "stages: median over the trials of each trial's mean time per iteration (a stage a "
         "trial does not have counts 0). cost: the controller time over that of the same "
-        "configuration with --refine none, where that column is among the inputs (timings "
-        "from the machines the trials ran on); own cost: the same trials' controller time "
-        "over it less the refine stage (median over the trials), which a busy machine shifts "
-        "less."
+        "configuration with --refine none, where that column is among the inputs, over the "
+        "trials both have (timings from the machines the trials ran on); own cost: the same "
+        "trials' controller time over it less the refine stage (median over the trials), "
+        "which a busy machine shifts less."
     )
     return {"md": "\n".join(md) + note, "csv": buf.getvalue()}
 
