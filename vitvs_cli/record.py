@@ -444,32 +444,20 @@ def loop_blueprint(
     eye: optional (position (3,), look_target (3,)) of the 3D view's camera, world frame."""
     w, h = float(K.width), float(K.height)
     curves = "/curves"
-    one = {"plot_legend": rrb.PlotLegend(visible=False)}
+
+    def single(name: str, entity: str) -> rrb.TimeSeriesView:  # one series, no legend
+        return rrb.TimeSeriesView(
+            name=name,
+            origin=curves,
+            contents=[f"{curves}/{entity}"],
+            plot_legend=rrb.PlotLegend(visible=False),
+        )
+
     plots = [
-        rrb.TimeSeriesView(
-            name="translation error (m)",
-            origin=curves,
-            contents=[f"{curves}/translation_error_m"],
-            **one,
-        ),
-        rrb.TimeSeriesView(
-            name="rotation error (deg)",
-            origin=curves,
-            contents=[f"{curves}/rotation_error_deg"],
-            **one,
-        ),
-        rrb.TimeSeriesView(
-            name="feature error |e| (normalised image coords)",
-            origin=curves,
-            contents=[f"{curves}/feature_error"],
-            **one,
-        ),
-        rrb.TimeSeriesView(
-            name="pair distance (px, median)",
-            origin=curves,
-            contents=[f"{curves}/pixel_error_px"],
-            **one,
-        ),
+        single("translation error (m)", "translation_error_m"),
+        single("rotation error (deg)", "rotation_error_deg"),
+        single("feature error |e| (normalised image coords)", "feature_error"),
+        single("pair distance (px, median)", "pixel_error_px"),
         rrb.TimeSeriesView(
             name="twist linear vx vy vz (m/s)",
             origin=f"{curves}/twist",
@@ -480,7 +468,7 @@ def loop_blueprint(
             origin=f"{curves}/twist",
             contents=[f"{curves}/twist/{n}" for n in TWIST[3:]],
         ),
-        rrb.TimeSeriesView(name="pairs", origin=curves, contents=[f"{curves}/pairs"], **one),
+        single("pairs", "pairs"),
     ]
     image_contents = ["/world/camera/image/**"] + (["/world/camera/mask"] if masks else [])
     pair_contents = ["/world/camera/image", "/world/camera/image/points", "/world/camera/pair/**"]
