@@ -673,12 +673,13 @@ def test_report_gets_past_odd_records_it_can_read(broken, tmp_path, capfd):
 
 
 @pytest.mark.parametrize("value", [0, -1, True, 1.5, "2", None])
-def test_record_every_is_checked_alike_by_both_simulators(value):
-    """servo-sim's and grasp-sim's runs share one check (a string or float reached grasp-sim's
-    `< 1` as a TypeError before)."""
+def test_record_every_check_refuses_what_is_not_a_whole_number_of_steps(value):
+    """The one check servo-sim's and grasp-sim's runs call (a string reached grasp-sim's `< 1`
+    as a TypeError before); numpy integers pass, as other options' do."""
     from vitvs_cli.errors import ConfigError
     from vitvs_cli.runs import check_record_every
 
     with pytest.raises(ConfigError, match=r"--record-every must be an integer >= 1, got "):
         check_record_every(value)
     check_record_every(3)
+    check_record_every(np.int64(3))

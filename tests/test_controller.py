@@ -411,10 +411,12 @@ def test_wrong_argument_types_are_named(pair, cam, tmp_path):
         with pytest.raises(ConfigError, match=r"use Intrinsics.from_matrix\(K, width, height\)"):
             call()
     import copy
+    import inspect
     import pickle
 
     k = Intrinsics(**good)  # copies and pickles (multiprocessing) still build it
     assert pickle.loads(pickle.dumps(k)) == k == copy.deepcopy(k)
+    assert list(inspect.signature(Intrinsics).parameters) == list(good)  # help() names them
 
 
 def test_the_readme_robot_loop_runs_as_written_and_converges():

@@ -394,3 +394,18 @@ def test_nothing_matched_and_grey_images_are_recorded(tmp_path):
     assert read_rows(path, "/curves/pixel_error_px", "Scalars:scalars") == []
     assert [t for t, _ in read_rows(path, "/curves/pairs", "Scalars:scalars")] == [0, 1, 2]
     assert _image_size(path, "/world/camera/pair/desired") == (W, H)
+    # a step with a twist but no pairs (dvs): its error logged, no pair distance (NaN)
+    path = tmp_path / "dvs.rrd"
+    rec = ServoRecording(path, _servo_scene(), _image(1, 64, 48), _image(2)[:, :, 0], _pose(0.0))
+    pairless = SimpleNamespace(
+        correspondences=Correspondences.empty(),
+        ok=True,
+        error_norm=3.0,
+        twist=np.zeros(6),
+        pixel_error_px=np.nan,
+    )
+    for it in range(2):
+        rec.step(it, _pose(0.1), SimpleNamespace(rgb=_image(3)[:, :, 1]), pairless)
+    rec.close()
+    assert [t for t, _ in read_rows(path, "/curves/feature_error", "Scalars:scalars")] == [0, 1]
+    assert read_rows(path, "/curves/pixel_error_px", "Scalars:scalars") == []

@@ -7,6 +7,7 @@ Normalized coordinates are x = (u - cx) / fx, y = (v - cy) / fy in the OpenCV ca
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -174,6 +175,12 @@ class Intrinsics:
             width=width,
             height=height,
         )
+
+
+# the generated __init__'s signature for help() and editors (__new__ above takes *args)
+Intrinsics.__signature__ = inspect.Signature(
+    list(inspect.signature(Intrinsics.__init__).parameters.values())[1:]
+)
 
 
 #: Intel RealSense D435i colour camera at 640x480 as simulated in the paper (65 deg horizontal FOV).

@@ -41,6 +41,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .config import finite_or_none
 from .io import make_folder, temp_beside
 from .matching import Correspondences
 from .viz import pair_colors
@@ -456,7 +457,7 @@ def loop_blueprint(
     plots = [
         single("translation error (m)", "translation_error_m"),
         single("rotation error (deg)", "rotation_error_deg"),
-        single("feature error |e| (normalised image coords)", "feature_error"),
+        single("feature error |e| (normalised image coords; dvs: grey levels)", "feature_error"),
         single("pair distance (px, median)", "pixel_error_px"),
         rrb.TimeSeriesView(
             name="twist linear vx vy vz (m/s)",
@@ -533,7 +534,8 @@ class LoopRecording(Recording):
         world/trajectory               camera centres so far, every `record_every` steps
         world/reference                the PBVS reference path (reference())
         curves/translation_error_m, curves/rotation_error_deg, curves/feature_error (|e|,
-        normalised image coords), curves/pixel_error_px (median pair distance), curves/pairs,
+        normalised image coords; dvs: grey levels), curves/pixel_error_px (median pair
+        distance; none without pairs, as for dvs), curves/pairs,
         curves/twist/{vx, vy, vz, wx, wy, wz}   one row per iteration
         run/summary                    the run's record (summary()), or what the loop saw
     The camera, its image and the pair entities are logged together every `image_every`
@@ -570,7 +572,7 @@ class LoopRecording(Recording):
         names = {
             "translation_error_m": "translation error (m)",
             "rotation_error_deg": "rotation error (deg)",
-            "feature_error": "feature error |e| (normalised)",
+            "feature_error": "feature error |e| (normalised; dvs: grey levels)",
             "pixel_error_px": "pair distance (px, median)",
             "pairs": "pairs",
         }
@@ -611,7 +613,7 @@ class LoopRecording(Recording):
         self._seen = {
             "iterations logged": it + 1,
             "last feature error |e| (normalised)": float(step.error_norm) if step.ok else None,
-            "last pair distance (px)": float(step.pixel_error_px) if step.ok else None,
+            "last pair distance (px)": finite_or_none(step.pixel_error_px) if step.ok else None,
             "last pairs": len(corr),
             "last translation error (m)": float(t),
             "last rotation error (deg)": float(np.degrees(r)),

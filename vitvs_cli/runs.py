@@ -347,8 +347,9 @@ _CONTROLLER_MARK = "rotation_score"
 
 
 def check_record_every(value) -> None:
-    """--record-every of servo-sim and grasp-sim: an integer >= 1, else a ConfigError."""
-    if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
+    """--record-every of servo-sim and grasp-sim: an integer (numpy's too, not a bool) >= 1,
+    else a ConfigError."""
+    if isinstance(value, bool) or not (isinstance(value, int | np.integer) and value >= 1):
         raise ConfigError(f"--record-every must be an integer >= 1, got {value!r}")
 
 

@@ -2,7 +2,6 @@
 
 Per run (from pose sequences T_world_cam (N+1, 4, 4), iteration 0 = start pose):
     end error      final translation (mm) and rotation (deg) error to the desired pose
-    converged      both final errors below `fraction` (10%) of the initial errors
     APE            mean over iterations of the distance to a reference trajectory at the same
                    iteration: translation (cm) and rotation (deg). Reference "pbvs": the ideal
                    PBVS run from the same start (after its end, its last pose); "line": the
