@@ -13,7 +13,7 @@ matched once per quarter-turn mode). No servoing. --geometric-min-inliers 6 adds
 "geometric:6" (RotationConfig.min_inliers 6 instead of 12: the start views of grasp-sim show
 a small object, with few patches).
 
-True roll: the trial's `ideal_deg` (trial.ideal_roll_deg: the roll about the optical axis that
+True roll: the trial's `ideal_deg` (geometry.closest_roll_deg: the roll about the optical axis that
 best aligns the start camera with the ideal camera, the desired camera carried over to the
 instance's true pose). A choice is WRONG when |wrap(angle - ideal)| > 45 deg (not the nearest
 quarter turn; an undecided result rolls by 0 and is judged as 0). "wrong for the grasp" also
@@ -31,10 +31,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from vitvs_cli.config import GraspConfig
+from vitvs_cli.geometry import closest_roll_deg
 from vitvs_cli.rotation import SCORES, DenseCandidates, compensate_rotation
 from vitvs_cli.runs import item_seed
 from vitvs_cli.sim.grasp.scene import default_scene
-from vitvs_cli.sim.grasp.trial import Session, ideal_roll_deg, object_mask, trial_plan
+from vitvs_cli.sim.grasp.trial import Session, object_mask, trial_plan
 from vitvs_cli.sim.grasp.world import draw_setup
 
 
@@ -104,7 +105,7 @@ def bench_task(task: str, args) -> list[dict]:
             T_ideal = T_obj @ _inv(des.T_world_ref) @ des.T_world_cam
             frame = world.render()
             mask = object_mask(cfg.mask, frame, uid, session.K, session.depth_cfg)[0]
-            ideal = ideal_roll_deg(frame.T_world_cam, T_ideal)
+            ideal = closest_roll_deg(frame.T_world_cam, T_ideal)
             cat = sc.category(spec.category)
             m = CachedMatcher(matchers[spec.category])
             row = {

@@ -13,7 +13,6 @@ from vitvs_cli.sim.grasp.outcome import (
     approach_tilt_deg,
     diverging,
     judge,
-    roll_error_deg,
     symmetric_angle_deg,
     tcp_error,
 )
@@ -129,6 +128,9 @@ def test_tcp_error_and_tilt_of_known_poses():
 
 
 def test_roll_error_of_a_camera_turned_about_its_optical_axis():
+    # grasp-sim's roll error is geometry's closest roll (one definition for both sims)
+    from vitvs_cli.geometry import closest_roll_deg as roll_error_deg
+
     ideal = np.diag([1.0, -1.0, -1.0, 1.0])
     for a in (0.0, 30.0, -120.0, 179.0):
         assert roll_error_deg(ideal @ _rz(-a), ideal) == pytest.approx(a)

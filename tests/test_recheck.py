@@ -271,9 +271,9 @@ def test_grasp_sim_recheck_rolls_the_wrist_by_the_winning_turn():
     assert ev["rolled"] and abs(ev["roll_deg"]) == 180.0 and ev["reached"], ev
     assert ev["error_deg"] < 45.0 and ev["iteration"] > 8
     # the camera pose after that step is the rolled one: within 45 deg of the ideal roll
-    from vitvs_cli.sim.grasp.trial import ideal_roll_deg
+    from vitvs_cli.geometry import closest_roll_deg
 
     poses, T_ideal = out.arrays["camera_poses"], out.arrays["T_world_ideal"]
     i = ev["iteration"] + 1  # start, rolled start (not rolled here), then one per step
-    assert abs(ideal_roll_deg(poses[i - 1], T_ideal)) > 135.0
-    assert abs(ideal_roll_deg(poses[i], T_ideal)) < 45.0
+    assert abs(closest_roll_deg(poses[i - 1], T_ideal)) > 135.0
+    assert abs(closest_roll_deg(poses[i], T_ideal)) < 45.0

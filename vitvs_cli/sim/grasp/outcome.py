@@ -63,7 +63,7 @@ class GraspLog:
     """The logged quantities an outcome is judged from.
 
     servo_stop: one of SERVO_STOPS. roll_error_deg: the converged camera's roll about its
-    optical axis relative to the ideal camera (`roll_error_deg`), None if unknown.
+    optical axis relative to the ideal camera (`geometry.closest_roll_deg`), None if unknown.
     grasp_symmetry: the category's grasp is unchanged by turns of 360/n deg about the vertical
     (n = 1: no symmetry, 2: half turn, 0: any turn). arm_fault: IK found no reachable grasp
     or a grasp move stopped at a joint limit. attempted: a grasp was executed.
@@ -118,13 +118,6 @@ def symmetric_angle_deg(error_deg: float, symmetry: int) -> float:
     period = 360.0 / symmetry
     e = float(error_deg) % period
     return min(e, period - e)
-
-
-def roll_error_deg(T_world_cam: np.ndarray, T_world_ideal: np.ndarray) -> float:  # noqa: N803
-    """Signed roll (deg, -180..180] about the camera's optical axis that turns the camera's x
-    axis onto the ideal camera's x axis (projected into the image plane)."""
-    x = np.asarray(T_world_cam, float)[:3, :3].T @ np.asarray(T_world_ideal, float)[:3, 0]
-    return float(np.degrees(np.arctan2(x[1], x[0])))
 
 
 def approach_tilt_deg(T_world_a: np.ndarray, T_world_b: np.ndarray) -> float:  # noqa: N803

@@ -53,7 +53,7 @@ import numpy as np
 from ...config import MASK_MODES, GraspConfig
 from ...controllers import Observation
 from ...errors import ConfigError
-from ...geometry import invert, pose_error, roll, wrap_deg
+from ...geometry import closest_roll_deg, invert, pose_error, roll, wrap_deg
 from ...records import GraspTrialRecord, rotation_record
 from ...refine import RefineTally
 from ...runs import ItemResult, StopRule, item_seed
@@ -64,7 +64,6 @@ from .outcome import (
     Tolerances,
     diverging,
     judge,
-    roll_error_deg,
     tcp_error,
 )
 from .robot import HAND, TCP, half_turn
@@ -236,11 +235,6 @@ class Session:
 TrialResult = ItemResult
 
 
-def ideal_roll_deg(T_world_cam: np.ndarray, T_world_ideal: np.ndarray) -> float:
-    """The roll about the optical axis that best aligns the camera with the ideal pose."""
-    return roll_error_deg(T_world_cam, T_world_ideal)
-
-
 #: Roll speed of the wrist for rotation compensation (rad/s) and the waypoint spacing (deg).
 ROLL_SPEED = 0.8
 _ROLL_STEP_DEG = 30.0
@@ -282,7 +276,7 @@ def recheck_roll(world: World, ctrl, recheck, errs, mask_of, T_ideal, since_roll
     t0 = time.perf_counter()
     frame = world.render()
     res = ctrl.compensate_rotation(frame.rgb, mask_of(frame))
-    ideal = ideal_roll_deg(frame.T_world_cam, T_ideal)
+    ideal = closest_roll_deg(frame.T_world_cam, T_ideal)
     a = recheck.decide(res, errs, ideal_deg=ideal)
     ev = recheck.events[-1]
     ev["error_deg"] = abs(wrap_deg(a - ideal))  # of the roll made (0: none)
@@ -367,7 +361,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
         t0 = time.perf_counter()
         frame = world.render()
         res = ctrl.compensate_rotation(frame.rgb, mask_of(frame))
-        ideal = ideal_roll_deg(T_start, T_ideal)
+        ideal = closest_roll_deg(T_start, T_ideal)
         error = abs(wrap_deg(res.angle_deg - ideal))
         rotation = rotation_record(res, ideal_deg=ideal, error_deg=error)
         if res.fine is not None:  # the roll left after the fine roll (--rotation-fine)
@@ -437,7 +431,7 @@ def run_trial(session: Session, spec: TrialSpec, recorder=None) -> TrialResult:
     T_conv = robot.camera_pose()
     t_end, r_end = pose_error(T_conv, T_ideal)
     offset = (invert(T_ideal) @ T_conv)[:3, 3]  # converged camera in the ideal camera frame
-    roll_err = roll_error_deg(T_conv, T_ideal)
+    roll_err = closest_roll_deg(T_conv, T_ideal)
 
     # grasp --------------------------------------------------------------------------------
     g = sc.grasp
