@@ -1237,3 +1237,78 @@ def test_many_rows_are_drawn_one_panel_per_set_of_starts(tmp_path, monkeypatch):
         assert len({k: v for k, v in lines.items() if k in names}) == 4
         colours.append({k: lines[k] for k in names})
     assert colours[0] == colours[1]  # a method has one colour in every panel
+
+
+# Odd inputs (a review's probes, each one a defect once) -----------------------------------------
+def test_a_key_one_directory_lacks_and_another_holds_as_null_gives_two_labels(tmp_path):
+    """Grouped apart (the keys differ), so named apart: no row's figures replace another's."""
+    cfg = ServoConfig(method="orb")
+    make_run_dir(tmp_path / "new", cfg, make_records(cfg), traj=False)
+    old = make_run_dir(tmp_path / "old", cfg, make_records(cfg, [ROWS[2]] * 4), traj=False)
+    c = json.loads((old / "config.json").read_text())
+    c["scene"] = {**c["scene"], "poster_image_sha256": None}
+    del c["scene"]["poster_image_sha256"]  # written before the key existed
+    (old / "config.json").write_text(json.dumps(c))
+    c["scene"]["poster_image_sha256"] = None
+    (tmp_path / "new" / "config.json").write_text(json.dumps(c))
+    groups, _ = groups_of(tmp_path)
+    assert len(groups) == 2 and len({g.label for g in groups}) == 2, [g.label for g in groups]
+    rows = csv_rows(table1(groups, with_paper=False)["csv"])
+    assert sorted(r["converged"] for r in rows) == ["0", "3"]
+
+
+def test_paired_runs_of_a_row_pooling_two_seeds_pair_by_seed(tmp_path):
+    """Row A pools seeds 0 and 1 (run i twice); row B has seed 0: run i of seed 0 pairs with
+    run i of seed 0, and seed 1's runs pair with nothing (the last seed read used to win)."""
+    g0 = ServoConfig(method="orb")
+    g1 = ServoConfig(method="orb", seed=1)
+    b = ServoConfig(method="akaze")
+    conv = lambda c: [(bool(x), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for x in c]  # noqa: E731
+    make_run_dir(tmp_path / "g0", g0, make_records(g0, conv([1, 1, 1, 0])), traj=False)
+    make_run_dir(tmp_path / "g1", g1, make_records(g1, conv([0, 0, 0, 0])), traj=False)
+    make_run_dir(tmp_path / "b", b, make_records(b, conv([1, 0, 0, 0])), traj=False)
+    groups, _ = groups_of(tmp_path)
+    (row,) = csv_rows(paired_table(groups)["csv"])
+    only = {row["row_a"]: row["a_only"], row["row_b"]: row["b_only"]}
+    orb = next(g.label for g in groups if g.servo["method"] == "orb")
+    assert (row["paired"], row["both"], row["neither"]) == ("4", "1", "1")
+    assert only[orb] == "2"
+
+
+def test_a_run_directory_inside_another_is_read_too(tmp_path):
+    orb, akaze = ServoConfig(method="orb"), ServoConfig(method="akaze")
+    outer = make_run_dir(tmp_path / "a", orb, make_records(orb), traj=False)
+    make_run_dir(outer / "sub", akaze, make_records(akaze), traj=False)
+    groups, _ = groups_of(tmp_path)
+    assert sorted(g.servo["method"] for g in groups) == ["akaze", "orb"]
+
+
+def test_a_report_into_a_run_directory_is_refused(tmp_path, capsys):
+    orb = ServoConfig(method="orb")
+    a = make_run_dir(tmp_path / "a", orb, make_records(orb), traj=False)
+    before = sorted(p.name for p in a.iterdir())
+    code, _, err = run_cli(["report", str(tmp_path), "-o", str(a), "--trajectories", "0"], capsys)
+    assert_one_line_error(code, err, str(a), "run directory")
+    assert sorted(p.name for p in a.iterdir()) == before
+
+
+@pytest.mark.parametrize("share", [True, -0.5, 7.0, "0.2"])
+def test_a_wrapped_share_outside_zero_to_one_is_refused_naming_the_line(tmp_path, share):
+    cfg = ServoConfig(method="orb", perturb="authors")
+    recs = make_records(cfg)
+    recs[2]["perturb_wrapped_fraction"] = share
+    make_run_dir(tmp_path / "p", cfg, recs, traj=False)
+    with pytest.raises(InputFileError, match="line 3: perturb_wrapped_fraction"):
+        groups_of(tmp_path)
+
+
+def test_a_row_pooling_seeds_counts_the_poses_of_every_seed_as_planned(tmp_path):
+    s0, s1 = ServoConfig(method="orb"), ServoConfig(method="orb", seed=1)
+    for name, cfg, n in (("s0", s0, 4), ("s1", s1, 2)):
+        d = make_run_dir(tmp_path / name, cfg, make_records(cfg, ROWS[:n]), traj=False)
+        c = json.loads((d / "config.json").read_text())
+        c["poses"] = {"n": 4}
+        (d / "config.json").write_text(json.dumps(c))
+    groups, notes = groups_of(tmp_path)
+    assert len(groups[0].records) == 6
+    assert any("6 of the 8 poses finished" in n for n in notes), notes

@@ -223,7 +223,8 @@ class ServoRunRecord(Record):
     def check_values(cls, path: Path, lineno: int, obj: dict) -> None:
         """Each of MEASURES and SOMETIMES a finite number >= 0 or null (ALWAYS_MEASURED never
         null), a converged run with its end errors, stop_reason (and method, label) strings,
-        time_per_iteration_ms an object of stage -> finite milliseconds >= 0 or null."""
+        perturb_wrapped_fraction a share in [0, 1] or null, time_per_iteration_ms an object of
+        stage -> finite milliseconds >= 0 or null."""
 
         def bad(what: str) -> InputFileError:
             return InputFileError(path, f"line {lineno}: {what}")
@@ -242,6 +243,9 @@ class ServoRunRecord(Record):
         for k in ("stop_reason", "method", "label"):
             if k in obj and not isinstance(obj[k], str):
                 raise bad(f"{k} must be a string, got {obj[k]!r}")
+        share = obj.get("perturb_wrapped_fraction")
+        if share is not None and not (is_finite_number(share) and 0 <= share <= 1):
+            raise bad(f"perturb_wrapped_fraction must be a share in [0, 1] or null, got {share!r}")
         for k in ("rotation", "refine"):
             if obj.get(k) is not None and not isinstance(obj[k], dict):
                 raise bad(f"{k} must be an object or null, got {obj[k]!r}")

@@ -43,6 +43,7 @@ from .inputs import (
     alpha_families,
     find_logs,
     group_runs,
+    holds_logs,
     read_run_dir,
     read_timings,
     read_trials,
@@ -90,6 +91,8 @@ def write_report(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputFileError(out, "--out must be a directory, this is a file")
+    if out.is_dir() and holds_logs(out):
+        raise InputFileError(out, "--out is a run directory (it holds config.json or run logs)")
     notes: list[str] = []
     found = find_logs(list(paths), exclude=out)
     run_dirs = [read_run_dir(p, notes) for p in found.run_dirs]

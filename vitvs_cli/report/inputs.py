@@ -175,6 +175,17 @@ def _file_kind(name: str) -> str | None:
     return None
 
 
+def holds_logs(folder: Path) -> bool:
+    """A run directory's files directly in `folder`: config.json, runs*.jsonl or the logs
+    `report` reads (the place for a report is beside run directories, not inside one)."""
+    for f in folder.iterdir():
+        name = f.name
+        log = name == "config.json" or (name.startswith("runs") and name.endswith(".jsonl"))
+        if (log or _file_kind(name) is not None) and f.is_file():
+            return True
+    return False
+
+
 def find_logs(paths: list[Path], exclude: Path | None = None) -> Inputs:
     """Every log under `paths` (directories searched recursively; `exclude` skipped).
 
@@ -224,8 +235,7 @@ def find_logs(paths: list[Path], exclude: Path | None = None) -> Inputs:
             runs = sorted(n for n in names if n.startswith("runs") and n.endswith(".jsonl"))
             cfg = _read_config(rootp / "config.json") if "config.json" in names else None
             if isinstance(cfg, dict) and isinstance(cfg.get("servo"), dict):
-                add("servo", rootp)
-                dirs[:] = []
+                add("servo", rootp)  # and on into its folders: a run directory inside it
                 continue
             if runs:
                 problem = (
@@ -299,6 +309,12 @@ def _label_value(key: str, v) -> str:
     return _fmt_value(v)
 
 
+def _label_key(d: dict, k: str) -> str:
+    # a key a directory lacks (one written before it existed) is not the same as a null:
+    # the two are grouped apart, so their labels must tell them apart too
+    return json.dumps(d[k], sort_keys=True, default=str) if k in d else "\0unset"
+
+
 def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) -> list[str]:
     """Labels made unique: base labels shared by several items get their differing values."""
     by_base: dict[str, list[int]] = defaultdict(list)
@@ -309,11 +325,7 @@ def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) 
         if len(idx) < 2:
             continue
         keys = sorted({k for i in idx for k in items[i][1]} - set(exclude))
-        diff = [
-            k
-            for k in keys
-            if len({json.dumps(items[i][1].get(k), sort_keys=True) for i in idx}) > 1
-        ]
+        diff = [k for k in keys if len({_label_key(items[i][1], k) for i in idx}) > 1]
         # a file's content hash only where its path does not already tell the rows apart
         diff = [
             k
@@ -325,7 +337,12 @@ def unique_labels(items: list[tuple[str, dict]], exclude: tuple[str, ...] = ()) 
                 out[i] = (
                     base
                     + " ("
-                    + ", ".join(f"{k}={_label_value(k, items[i][1].get(k))}" for k in diff)
+                    + ", ".join(
+                        f"{k}={_label_value(k, items[i][1].get(k))}"
+                        if k in items[i][1]
+                        else f"{k} unset"
+                        for k in diff
+                    )
                     + ")"
                 )
     return out
@@ -414,21 +431,28 @@ def group_runs(run_dirs: list[RunDir], notes: list[str]) -> list[ServoGroup]:
     ]
     exclude = ("scene.poster_image",) if several else ()
     labels = unique_labels([(b, _flat(g.config)) for b, g in zip(bases, out, strict=True)], exclude)
+    # the last resort: rows whose settings differ only where a label does not show it (a
+    # file's location against its hash) are named by their directories
+    counts = defaultdict(int)
+    for label in labels:
+        counts[label] += 1
     for g, label in zip(out, labels, strict=True):
-        g.label = label
+        g.label = label if counts[label] == 1 else f"{label} [{', '.join(map(str, g.dirs))}]"
     return out
 
 
 def _planned_poses(run_dirs: list[RunDir], g: ServoGroup) -> int | None:
-    """The most poses any of a row's directories was started for (config.json "poses.n");
-    None where none says (older directories)."""
-    ns = []
+    """The runs a row was started for: per seed it pools, the most poses any of its
+    directories of that seed was started for (config.json "poses.n"; shards of one run share
+    it), summed over the seeds; None where no directory says (older ones)."""
+    per_seed: dict[str, int] = {}
     for rd in run_dirs:
         poses = rd.config.get("poses")
         n = poses.get("n") if isinstance(poses, dict) else None
         if rd.path in g.dirs and isinstance(n, int) and not isinstance(n, bool) and n > 0:
-            ns.append(n)
-    return max(ns) if ns else None
+            seed = json.dumps(rd.config["servo"].get("seed"))
+            per_seed[seed] = max(per_seed.get(seed, 0), n)
+    return sum(per_seed.values()) if per_seed else None
 
 
 def _poster_name(scene) -> str:
@@ -487,11 +511,7 @@ def _grasp_labels(items: list[tuple[str, dict]]) -> list[str]:
         if len(idx) < 2:
             continue
         keys = sorted({k for i in idx for k in items[i][1]})
-        diff = [
-            k
-            for k in keys
-            if len({json.dumps(items[i][1].get(k), sort_keys=True) for i in idx}) > 1
-        ]
+        diff = [k for k in keys if len({_label_key(items[i][1], k) for i in idx}) > 1]
         last = [k.rsplit(".", 1)[-1] for k in diff]
         names = [n if last.count(n) == 1 else k for k, n in zip(diff, last, strict=True)]
         for i in idx:

@@ -13,6 +13,7 @@ import csv
 import io
 import json
 import statistics
+from collections import defaultdict
 
 import numpy as np
 
@@ -308,7 +309,7 @@ def outcomes_table(groups: list[ServoGroup]) -> dict:
             c = sum(bool(r["converged"]) for r in sub)
             cells.append(f"{len(sub)} ({c} conv.)" if sub else "0")
             row += [len(sub), c]
-        wrapped = [r for r in rs if isinstance(r.get("perturb_wrapped_fraction"), int | float)]
+        wrapped = [r for r in rs if r.get("perturb_wrapped_fraction") is not None]
         if wrapped:
             shares = [float(r["perturb_wrapped_fraction"]) for r in wrapped]
             mean = float(np.mean(shares))
@@ -360,6 +361,29 @@ def _same_textures(a: dict, b: dict) -> bool:
     return all(a.get(k) == b.get(k) for k in ("perturb_texture", "perturb_seed"))
 
 
+def _paired_runs(a: list[dict], b: list[dict]) -> list[tuple[dict, dict]]:
+    """Run i of one row with run i of the other (the same start), where both drew the same
+    texture. A row that pools several seeds holds run i once per seed: there run i pairs only
+    with run i of the same seed (one pair per seed both rows hold), so no run is dropped or
+    counted twice."""
+    by_a: dict[int, list[dict]] = defaultdict(list)
+    by_b: dict[int, list[dict]] = defaultdict(list)
+    for r in a:
+        by_a[r["run"]].append(r)
+    for r in b:
+        by_b[r["run"]].append(r)
+    out = []
+    for k in sorted(by_a.keys() & by_b.keys()):
+        ra, rb = by_a[k], by_b[k]
+        if len(ra) == 1 and len(rb) == 1:
+            cand = [(ra[0], rb[0])]
+        else:
+            seeds_b = {json.dumps(r.get("_seed")): r for r in rb}
+            cand = [(r, seeds_b[s]) for r in ra if (s := json.dumps(r.get("_seed"))) in seeds_b]
+        out += [(x, y) for x, y in cand if _same_textures(x, y)]
+    return out
+
+
 def paired_table(groups: list[ServoGroup]) -> dict | None:
     """{"md", "csv"}: run-by-run convergence of every two rows with the same starts (the same
     scene, pose seed and perturbation; runs paired by id, and only where both drew the same
@@ -379,24 +403,22 @@ def paired_table(groups: list[ServoGroup]) -> dict | None:
     w.writerow(["row_a", "row_b", "paired", "both", "a_only", "b_only", "neither", "p_mcnemar"])
     any_pair = False
     for rows in by_starts.values():
-        runs = [{r["run"]: r for r in g.records} for g in rows]
         for i in range(len(rows)):
             for j in range(i + 1, len(rows)):
-                a, b = runs[i], runs[j]
-                ids = [k for k in a.keys() & b.keys() if _same_textures(a[k], b[k])]
-                if not ids:
+                pairs = _paired_runs(rows[i].records, rows[j].records)
+                if not pairs:
                     continue
                 any_pair = True
-                ca = {k for k in ids if a[k]["converged"]}
-                cb = {k for k in ids if b[k]["converged"]}
-                n_a, n_b, both = len(ca - cb), len(cb - ca), len(ca & cb)
-                neither = len(ids) - both - n_a - n_b
+                n_a = sum(a["converged"] and not b["converged"] for a, b in pairs)
+                n_b = sum(b["converged"] and not a["converged"] for a, b in pairs)
+                both = sum(a["converged"] and b["converged"] for a, b in pairs)
+                neither = len(pairs) - both - n_a - n_b
                 p = binomtest(n_a, n_a + n_b, 0.5).pvalue if n_a + n_b else 1.0
                 la, lb = rows[i].label, rows[j].label
                 md.append(
-                    f"| {la} | {lb} | {len(ids)} | {both} | {n_a} | {n_b} | {neither} | {p:.2g} |"
+                    f"| {la} | {lb} | {len(pairs)} | {both} | {n_a} | {n_b} | {neither} | {p:.2g} |"
                 )
-                w.writerow([la, lb, len(ids), both, n_a, n_b, neither, csv_num(p)])
+                w.writerow([la, lb, len(pairs), both, n_a, n_b, neither, csv_num(p)])
     if not any_pair:
         return None
     note = (
@@ -404,7 +426,8 @@ def paired_table(groups: list[ServoGroup]) -> dict | None:
         "perturbation and protocol (rows of two protocols are never paired: their verdicts "
         "come from other stop rules), whatever the method, its options or the texture "
         "filter; run i of "
-        "one is paired with run i of the other where both drew the same texture. p: McNemar's "
+        "one is paired with run i of the other where both drew the same texture (where a row "
+        "pools several seeds, with run i of the same seed). p: McNemar's "
         "exact test (two-sided binomial on the runs only one row converges): how likely a "
         "split at least this uneven is if the two rows converged equally often."
     )
