@@ -271,6 +271,7 @@ def test_rotate_writes_json_and_rrd(files, capsys):
         ),
         (lambda f: ["match", *SIFT, "-o", str(f / "out.txt")], 2, ["out.txt", ".npz"]),
         (lambda f: ["rotate", *SIFT, "--angles", "0"], 2, ["at least 2"]),
+        (lambda f: ["rotate", *SIFT, "--angles", "361"], 2, ["--angles", "at most 360"]),
         (
             lambda f: ["grasp-sim", "--mask", "sam", "--backbone", "dense-sift"],
             2,

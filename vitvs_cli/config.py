@@ -278,7 +278,7 @@ class ViTVSConfig(StrictConfig):
         candidate_angles(self.rotation_angles)
         if isinstance(self.rotation_angles, int) and self.rotation_angles > MAX_ROTATION_ANGLES:
             raise ConfigError(
-                f"rotation angles: at most {MAX_ROTATION_ANGLES} (every degree), "
+                f"number of rotation angles: at most {MAX_ROTATION_ANGLES} (every degree), "
                 f"got {self.rotation_angles}"
             )
         check_seed(self.seed)
