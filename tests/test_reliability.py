@@ -677,3 +677,98 @@ def test_9_depth_in_millimetres_is_warned_about(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_depth(f)
+
+
+# 10. a review's probes of the run directory (each one a defect once) --------------------------
+def test_10_a_shard_that_logged_nothing_keeps_config_json_another_shard_logged_under(tmp_path):
+    out = tmp_path / "r"
+
+    class Killed(Exp):  # shard 0 wrote config.json; shard 1 logs under it; shard 0 is killed
+        def run(self, world, item_id, item, recorder=None):
+            batch(out, Exp(n=4), shard="1/2")
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        batch(out, Killed(n=4), shard="0/2")
+    assert (out / "config.json").exists()
+    assert len(batch(out, Exp(n=4)).records) == 4  # and the directory resumes
+
+
+def test_10_a_shard_that_logged_nothing_keeps_config_json_while_another_holds_its_lock(tmp_path):
+    out = tmp_path / "r"
+    out.mkdir()
+    with runs.locked(runs.log_file(out, (1, 2))):  # shard 1 is running, nothing logged yet
+        with pytest.raises(KeyboardInterrupt):
+            batch(out, Exp(n=4, interrupt_at=0), shard="0/2")
+        assert (out / "config.json").exists()
+    with pytest.raises(KeyboardInterrupt):  # alone, an empty start is undone as before
+        batch(tmp_path / "alone", Exp(n=4, interrupt_at=0), shard="0/2")
+    assert not (tmp_path / "alone").exists()
+
+
+def test_10_a_run_logged_twice_resumes_with_the_first_line_as_report_reads_it(tmp_path):
+    out = tmp_path / "r"
+    batch(out, Exp(n=2))
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    twin = {**json.loads(lines[1]), "converged": False}
+    (out / "runs.jsonl").write_text("\n".join([*lines, json.dumps(twin)]) + "\n")
+    res = batch(out, Exp(n=2))
+    assert [r["converged"] for r in res.records] == [True, True]
+    assert any("run 1 logged twice" in n for n in res.notes), res.notes
+
+
+@pytest.mark.parametrize("value", ["²", "٣", "1_0", "-1", " 2"])
+def test_10_record_counts_are_ascii_digits(value):
+    with pytest.raises(ConfigError, match="--record must be"):
+        runs.check_record(value)
+    assert runs.check_record("12") == "12"
+
+
+@pytest.mark.parametrize("value", ["1_0/2_0", "٣/4", " 0/2", "0/+2"])
+def test_10_shards_are_ascii_digits(value):
+    with pytest.raises(ConfigError, match="--shard must look like i/n"):
+        runs.parse_shard(value)
+    assert runs.parse_shard("3/4") == (3, 4)
+
+
+def test_10_a_refused_resume_names_every_setting_an_option_moved():
+    msg = runs.first_difference(
+        {"ape_reference": "pbvs", "gain": 1, "protocol": "strict"},
+        {"ape_reference": "authors", "gain": 1, "protocol": "authors"},
+        "servo",
+    )
+    assert msg == 'servo.ape_reference: "pbvs" here, "authors" asked; also servo.protocol'
+
+
+def test_10_a_kill_while_the_recorder_opens_leaves_no_temporary_file(tmp_path):
+    rrd = tmp_path / "rrd"
+    rrd.mkdir()
+    target = rrd / "run_0000.rrd"
+
+    class Opening(Exp):
+        def open_recorder(self, world, item_id, item, path):
+            (path.parent / f".{path.name}.x1y2.rrd").write_text("")  # the temp, then the kill
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        runs._recorded(Opening(), World(), 0, 0, target)
+    assert list(rrd.iterdir()) == []
+
+
+def test_10_ctrl_c_while_the_command_line_imports_is_one_line_and_130(monkeypatch, capsys):
+    import builtins
+
+    import vitvs_cli.__main__ as entry
+
+    real = builtins.__import__
+
+    def interrupted(name, *a, **kw):
+        if name == "cli" or name.endswith(".cli"):
+            raise KeyboardInterrupt
+        return real(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", interrupted)
+    with pytest.raises(SystemExit) as e:
+        entry.run()
+    assert e.value.code == 130
+    assert capsys.readouterr().err == "vitvs: interrupted\n"

@@ -1312,3 +1312,18 @@ def test_a_row_pooling_seeds_counts_the_poses_of_every_seed_as_planned(tmp_path)
     groups, notes = groups_of(tmp_path)
     assert len(groups[0].records) == 6
     assert any("6 of the 8 poses finished" in n for n in notes), notes
+
+
+@pytest.mark.parametrize(
+    "poses, needle",
+    [({"n": 3}, "line 4: run 3 of a directory started for 3 poses"), ({"n": "10"}, "poses.n")],
+    ids=["run-beyond-n", "n-a-string"],
+)
+def test_a_run_beyond_the_planned_poses_or_a_bad_count_is_refused(tmp_path, poses, needle):
+    cfg = ServoConfig(method="orb")
+    d = make_run_dir(tmp_path / "a", cfg, make_records(cfg), traj=False)  # runs 0..3
+    c = json.loads((d / "config.json").read_text())
+    c["poses"] = poses
+    (d / "config.json").write_text(json.dumps(c))
+    with pytest.raises(InputFileError, match=needle):
+        groups_of(tmp_path)

@@ -1,5 +1,20 @@
-"""`python -m vitvs_cli` runs the vitvs command line."""
+"""`python -m vitvs_cli` and the `vitvs` command: the command line.
 
-from .cli import main
+The command line's modules (typer, numpy, OpenCV, torch) take a moment to import; a Ctrl-C in
+that moment ends with cli.main's one line and exit code 130 too, not a traceback.
+"""
 
-main()
+import sys
+
+
+def run() -> None:
+    try:
+        from .cli import main
+    except KeyboardInterrupt:
+        print("vitvs: interrupted", file=sys.stderr)
+        sys.exit(130)
+    main()
+
+
+if __name__ == "__main__":
+    run()

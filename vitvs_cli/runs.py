@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -129,10 +130,10 @@ class BatchResult(NamedTuple):
 def parse_shard(shard: str | None) -> tuple[int, int] | None:
     if shard is None:
         return None
-    try:
-        i, n = (int(x) for x in shard.split("/"))
-    except ValueError:
-        raise ConfigError(f"--shard must look like i/n (e.g. 0/4), got {shard!r}") from None
+    m = re.fullmatch(r"([0-9]+)/([0-9]+)", shard)  # ASCII digits: int() also takes "1_0", "٣"
+    if m is None:
+        raise ConfigError(f"--shard must look like i/n (e.g. 0/4), got {shard!r}")
+    i, n = int(m[1]), int(m[2])
     if not (n >= 1 and 0 <= i < n):
         raise ConfigError(f"--shard {shard}: need 0 <= i < n")
     return i, n
@@ -328,8 +329,15 @@ def remove_stale_temps(out: Path, names: list[str]) -> None:
 
 def _undo_empty_start(out: Path, created_dir: bool, created_cfg: bool, log: Path) -> None:
     """Nothing was logged: remove the config.json this job wrote (and the directory it made),
-    so that a corrected re-run is not refused as another configuration."""
+    so that a corrected re-run is not refused as another configuration. Not while another
+    job's log (a shard's) holds work or another job holds its lock: that work is of this
+    config.json, which it was started against."""
     if log.exists() and log.stat().st_size > 0:
+        return
+    prefix = re.sub(r"(-shard[0-9]+of[0-9]+)?\.jsonl$", "", log.name)
+    others = [f for f in out.glob(f"{prefix}*.jsonl") if f != log and f.stat().st_size > 0]
+    others += [f for f in out.glob(f".{prefix}*.jsonl.lock") if f.name != f".{log.name}.lock"]
+    if others:
         return
     if created_cfg:
         (out / "config.json").unlink(missing_ok=True)
@@ -398,22 +406,37 @@ def comparable(section, other=None):
     return out
 
 
-def first_difference(old, new, path: str) -> str:
-    """The first setting where two JSON values differ: "path.to.key: OLD here, NEW asked"."""
+def _differences(old, new, path: str) -> list[tuple[str, object, object]]:
+    """Every setting (path, old, new) where two JSON values differ, in the old one's order."""
     if isinstance(old, dict) and isinstance(new, dict):
+        out = []
         for k in [*old, *(k for k in new if k not in old)]:
             if k not in old or k not in new or old[k] != new[k]:
-                return first_difference(old.get(k), new.get(k), f"{path}.{k}")
+                out += _differences(old.get(k), new.get(k), f"{path}.{k}")
+        return out
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        out = []
         for i, (a, b) in enumerate(zip(old, new, strict=True)):
             if a != b:
-                return first_difference(a, b, f"{path}[{i}]")
+                out += _differences(a, b, f"{path}[{i}]")
+        return out
+    return [(path, old, new)]
+
+
+def first_difference(old, new, path: str) -> str:
+    """The first setting where two JSON values differ, "path.to.key: OLD here, NEW asked",
+    and the names of up to three more (one option, e.g. --protocol, moves several)."""
 
     def short(v) -> str:
         t = json.dumps(v)
         return t if len(t) <= 60 else t[:57] + "..."
 
-    return f"{path}: {short(old)} here, {short(new)} asked"
+    (where, a, b), *more = _differences(old, new, path) or [(path, old, new)]
+    also = ""
+    if more:
+        names = ", ".join(m[0] for m in more[:3])
+        also = f"; also {names}" + (f" and {len(more) - 3} more" if len(more) > 3 else "")
+    return f"{where}: {short(a)} here, {short(b)} asked{also}"
 
 
 def append_record(path: Path, record: dict) -> None:
@@ -450,7 +473,7 @@ def truncate_partial_line(path: Path) -> None:
 
 # Recording ----------------------------------------------------------------------------------
 def check_record(record: str) -> str:
-    if record in ("all", "failed", "none") or (record.isdigit() and int(record) >= 0):
+    if record in ("all", "failed", "none") or re.fullmatch(r"[0-9]+", record):
         return record
     raise ConfigError(f"--record must be all, failed, none or a number, got {record!r}")
 
@@ -486,7 +509,12 @@ def record_or_replay(
 
 
 def _recorded(experiment: Experiment, world: World, item_id: int, item, path: Path):
-    rec = experiment.open_recorder(world, item_id, item, path)
+    try:
+        rec = experiment.open_recorder(world, item_id, item, path)
+    except BaseException:  # a kill while it opened: no temporary file left behind
+        for f in path.parent.glob(f".{path.name}.*"):
+            f.unlink(missing_ok=True)
+        raise
     try:
         res = experiment.run(world, item_id, item, rec)
     except BaseException:
@@ -603,10 +631,10 @@ def run_batch(
             record_type=experiment.record_type,
         )
         notes: list[str] = []
-        done = {
-            r[id_key]: r
-            for r in read_records(out, notes, experiment.prefix, experiment.record_type)
-        }
+        done: dict[int, dict] = {}
+        for r in read_records(out, notes, experiment.prefix, experiment.record_type):
+            if done.setdefault(r[id_key], r) is not r:  # as `report` reads them: the first
+                notes.append(f"{out}: {id_key} {r[id_key]} logged twice; the first line kept")
         truncate_partial_line(lfile)
         mine = [items[i] for i in shard_ids(len(items), sh)]
         todo = [(i, it) for i, it in mine if i not in done]

@@ -61,6 +61,7 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
         raise InputFileError(cfg_file, 'not a servo-sim configuration (no "servo" section)')
     _check_config(cfg_file, config)
     method = config["servo"].get("method")
+    planned = _poses_n(cfg_file, config)
     records = []
     labels: dict[str, int] = {}
     for f in sorted(path.glob("runs*.jsonl")):
@@ -71,6 +72,12 @@ def read_run_dir(path: Path, notes: list[str]) -> RunDir:
                     f,
                     f"line {i}: a {rec['method']!r} run in a directory of {method!r} runs "
                     "(config.json); one directory holds one configuration",
+                )
+            if planned is not None and rec["run"] >= planned:
+                raise InputFileError(
+                    f,
+                    f"line {i}: run {rec['run']} of a directory started for {planned} poses "
+                    "(config.json poses.n; runs are 0 to n - 1): edited?",
                 )
             if isinstance(rec.get("label"), str):
                 labels[rec["label"]] = labels.get(rec["label"], 0) + 1
@@ -113,6 +120,19 @@ def _check_scene(cfg_file: Path, config: dict) -> None:
             raise InputFileError(cfg_file, f"scene.{key} must be a finite number, got {v!r}")
         if key in _SCENE_STRINGS and v is not None and not isinstance(v, str):
             raise InputFileError(cfg_file, f"scene.{key} must be a string, got {v!r}")
+
+
+def _poses_n(cfg_file: Path, config: dict) -> int | None:
+    """config.json "poses.n", the poses the directory was started for (grown on resume);
+    None where it does not say (older directories). InputFileError if it is no count."""
+    poses = config.get("poses")
+    if poses is None or (isinstance(poses, dict) and "n" not in poses):
+        return None
+    n = poses.get("n") if isinstance(poses, dict) else None
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        got = n if isinstance(poses, dict) else poses
+        raise InputFileError(cfg_file, f"poses.n must be an integer >= 0, got {got!r} (edited?)")
+    return n
 
 
 def _check_config(cfg_file: Path, config: dict) -> None:
