@@ -525,3 +525,75 @@ def test_a_misspelt_option_names_the_close_one_however_the_config_is_built():
             build()
     with pytest.raises(ConfigError, match="did you mean method"):
         ServoConfig(metod="orb")
+
+
+# A review's probes of the Python API (each one a defect once) --------------------------------
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("unknown_depth_m", "abc"),
+        ("unknown_depth_m", [1.0]),
+        ("unknown_depth_m", True),
+        ("rotation_margin", "abc"),
+        ("rotation_margin", "0.1"),
+        ("rotation_margin", [0.1]),
+        ("round_pixels", "false"),
+        ("gain", "0.5"),
+    ],
+)
+def test_a_value_of_the_wrong_type_is_a_config_error_not_a_numpy_one(field, value):
+    with pytest.raises(ConfigError, match=field.removeprefix("rotation_").split("_")[0]):
+        ViTVSConfig(backbone="dense-sift", **{field: value})
+
+
+def test_a_fraction_is_a_number():
+    from fractions import Fraction
+
+    assert ViTVSConfig(backbone="dense-sift", gain=Fraction(1, 2)).gain == Fraction(1, 2)
+
+
+def test_pixel_error_is_over_the_pairs_the_law_steered_on(pair, cam):
+    d, c, _ = pair
+    depth = np.full(c.shape[:2], 0.6)
+    depth[:, : c.shape[1] // 2] = np.nan  # the left half has no depth: those pairs are not used
+    out = ViTVS(d, cam, CFG).step(c, depth)
+    assert out.ok and 0 < out.ibvs.n_used < len(out.correspondences)
+    c_ = out.correspondences
+    dist = np.linalg.norm(c_.current_px - c_.desired_px, axis=1)
+    assert out.pixel_error_px == pytest.approx(float(np.median(dist[out.ibvs.used])))
+
+
+def test_the_desired_view_is_a_private_read_only_copy(pair, cam):
+    d, c, _ = pair
+    buf = d.copy()
+    vs = ViTVS(buf, cam, CFG)
+    buf[:] = c  # a camera driver reusing its frame buffer
+    np.testing.assert_array_equal(vs.desired_rgb, d)
+    assert not vs.desired_rgb.flags.writeable
+    with pytest.raises(AttributeError, match="build a new ViTVS"):
+        vs.desired_rgb = c
+
+
+@pytest.mark.parametrize(
+    "returns, needle",
+    [
+        (lambda n: np.full(n, 800, np.uint16), "integers"),
+        (lambda n: None, "returned NoneType"),
+        (lambda n: np.full((n, 2), 0.6), "shape"),
+        (lambda n: np.full(n, 1e300), "beyond float32"),
+    ],
+    ids=["millimetres", "none", "two-columns", "huge"],
+)
+def test_a_depth_function_gets_the_checks_a_depth_array_gets(pair, cam, returns, needle):
+    d, c, _ = pair
+    vs = ViTVS(d, cam, CFG)
+    with pytest.raises(ShapeError, match=needle):
+        vs.step(c, lambda px: returns(len(px)))
+
+
+def test_a_depth_function_in_millimetres_as_floats_warns(pair, cam):
+    from vitvs_cli.errors import VitvsWarning
+
+    d, c, _ = pair
+    with pytest.warns(VitvsWarning, match="millimetres given as metres"):
+        assert ViTVS(d, cam, CFG).step(c, lambda px: np.full(len(px), 800.0)).ok

@@ -11,9 +11,10 @@ CPUs and library builds (the SIMD paths of torch, OpenCV and numpy: on an AMD EP
 float32 similarities differ from the machine that first wrote them in the 7th digit, and 300
 servo steps grow that to 2 % of an end error, 5 % of a fingertip error, with every stop,
 iteration count and verdict the same). So MACHINE.json records where the goldens were written
-(CPU, torch's CPU capability, library versions): on that machine floats must agree to EXACT_TOL
-(relative), elsewhere to OTHER_MACHINE_TOL -- a change of behaviour still moves a count, a stop
-or a float by more. A deliberate change of behaviour regenerates them:
+(CPU name and family/model/stepping, torch's CPU capability, library versions): on that
+machine floats must agree to EXACT_TOL (relative), elsewhere to OTHER_MACHINE_TOL -- a change
+of behaviour still moves a count, a stop or a float by more. A deliberate change of behaviour
+regenerates them:
 
     PYTHONPATH=. OMP_NUM_THREADS=1 python tests/test_golden.py
 
@@ -96,15 +97,22 @@ def machine() -> dict:
     import torch
 
     cpu = platform.processor() or platform.machine()
+    info: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo") as f:
-            cpu = next(
-                (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu
-            )
+            for ln in f:
+                if not ln.strip():
+                    break  # the first processor's block
+                k, _, v = ln.partition(":")
+                info.setdefault(k.strip(), v.strip())
     except OSError:
         pass
+    # a virtual machine's model name alone ("AMD EPYC") does not tell two CPU generations
+    # apart: family, model and stepping do (on another generation the grasp case's physics
+    # ended 1.3% off its goldens, with every servo float equal)
     return {
-        "cpu": cpu,
+        "cpu": info.get("model name", cpu),
+        "cpu_id": "/".join(info.get(k, "?") for k in ("cpu family", "model", "stepping")),
         "arch": platform.machine(),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch": torch.__version__,

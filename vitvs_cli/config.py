@@ -178,11 +178,12 @@ def check_seed(seed, name: str = "seed") -> int:
 
 def is_finite_number(x) -> bool:
     """A real number (Python's or numpy's, not a bool), neither NaN nor infinite."""
-    return (
-        isinstance(x, Real | np.integer | np.floating)
-        and not isinstance(x, bool)
-        and bool(np.isfinite(x))
-    )
+    if isinstance(x, bool) or not isinstance(x, Real | np.integer | np.floating):
+        return False
+    try:
+        return math.isfinite(float(x))  # a Fraction too; an int too large for a float is not
+    except (OverflowError, TypeError, ValueError):
+        return False
 
 
 def finite_or_none(x) -> float | None:
@@ -296,6 +297,8 @@ class ViTVSConfig(StrictConfig):
             )
         if self.rotation_fine is not None and not isinstance(self.rotation_fine, bool):
             raise ConfigError(f"rotation_fine must be true or false, got {self.rotation_fine!r}")
+        if not isinstance(self.round_pixels, bool):  # "false" is a true value
+            raise ConfigError(f"round_pixels must be true or false, got {self.round_pixels!r}")
         self.rotation  # noqa: B018 - validates score and margin
         self.recheck  # noqa: B018 - validates the re-check options
         if not isinstance(self.refine_options, dict):

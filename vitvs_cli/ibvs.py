@@ -57,7 +57,7 @@ class IbvsConfig:
                 f"max_velocity must be a finite number > 0, got {self.max_velocity!r}"
             )
         if self.unknown_depth_m is not None and not (
-            np.isfinite(self.unknown_depth_m) and self.unknown_depth_m > 0
+            is_finite_number(self.unknown_depth_m) and self.unknown_depth_m > 0
         ):
             raise ConfigError(f"unknown_depth_m must be > 0 or None, got {self.unknown_depth_m!r}")
 
@@ -124,24 +124,58 @@ def sample_depth(depth, px: np.ndarray) -> np.ndarray:
     `depth` may also be a function px (N, 2) -> Z (N,) (analytic depth of a simulator)."""
     px = np.asarray(px, np.float64).reshape(-1, 2)
     if callable(depth):
-        got = depth(px)
-        if np.iscomplexobj(got):
-            raise ShapeError("depth function returned complex values; expected metres")
-        try:
-            Z = np.asarray(got, np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise ShapeError(
-                f"depth function returned {type(got).__name__} values that are not numbers"
-            ) from None
-        if Z.shape != (len(px),):
-            raise ShapeError(f"depth function returned {Z.shape} values for {len(px)} pixels")
-        return Z
+        return _depth_from_function(depth, px)
     h, w = depth.shape
     u = np.rint(px[:, 0]).astype(np.int64)
     v = np.rint(px[:, 1]).astype(np.int64)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     Z = np.full(len(px), np.nan)
     Z[inside] = depth[v[inside], u[inside]]
+    return Z
+
+
+def _depth_from_function(depth, px: np.ndarray) -> np.ndarray:
+    """Z (N,) from a depth function, with the checks a depth array gets (io.check_depth):
+    float metres (integers are refused: millimetres?), within float32, a warning for an
+    implausible median; negatives are left to the control law, which takes them as unknown."""
+    import warnings
+
+    from .errors import VitvsWarning
+    from .io import MAX_PLAUSIBLE_DEPTH_M, depth_problem
+
+    got = depth(px)
+    n = len(px)
+    arr = np.asarray(got) if got is not None else None
+    if arr is None or arr.dtype == object:
+        raise ShapeError(
+            f"depth function returned {type(got).__name__}; expected ({n},) float metres"
+        )
+    if np.iscomplexobj(arr):
+        raise ShapeError("depth function returned complex values; expected metres")
+    if arr.shape not in ((n,), (n, 1)):
+        raise ShapeError(
+            f"depth function returned shape {arr.shape} for {n} pixels; expected ({n},)"
+        )
+    if np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool:
+        raise ShapeError(
+            f"depth function returned integers ({arr.dtype}): not metres (millimetres?); "
+            "return float metres"
+        )
+    if not np.issubdtype(arr.dtype, np.floating):
+        raise ShapeError(f"depth function returned {arr.dtype} values that are not numbers")
+    Z = arr.astype(np.float64).reshape(-1)
+    # a negative Z is behind the camera (an analytic depth's ray that misses): unknown
+    problem = depth_problem(np.abs(Z))
+    if problem is not None:
+        raise ShapeError(f"depth function: {problem}")
+    valid = Z[np.isfinite(Z) & (Z > 0)]
+    if valid.size and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
+        warnings.warn(
+            f"depth function: median depth above {MAX_PLAUSIBLE_DEPTH_M:g} m is implausible "
+            "for the camera; millimetres given as metres? (depth is metric Z in metres)",
+            VitvsWarning,
+            stacklevel=4,
+        )
     return Z
 
 

@@ -46,7 +46,7 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
-from .config import check_integer, check_number, finite_or_none
+from .config import check_integer, check_number, finite_or_none, is_finite_number
 from .errors import ConfigError, VitvsError
 from .features import DenseExtractor
 from .features.base import Descriptors
@@ -126,18 +126,21 @@ class RotationConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"rotation {name} must be a positive integer, got {v!r}")
-        if self.margin is not None and not (0.0 <= float(self.margin) < 1.0):
+        if self.margin is not None and not (
+            is_finite_number(self.margin) and 0.0 <= self.margin < 1.0
+        ):
             raise ConfigError(f"rotation margin must be in [0, 1), got {self.margin!r}")
         if self.ransac not in RANSAC_METHODS:
             raise ConfigError(
                 f"unknown RANSAC method {self.ransac!r}; expected one of {RANSAC_METHODS}"
             )
-        if not (0.0 <= float(self.min_inlier_ratio) <= 1.0):
+        if not (is_finite_number(self.min_inlier_ratio) and 0.0 <= self.min_inlier_ratio <= 1.0):
             raise ConfigError(
                 f"rotation min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio!r}"
             )
         for name in ("ransac_threshold", "fine_threshold"):
-            if not (0.0 < float(getattr(self, name)) < 1.0):
+            v = getattr(self, name)
+            if not (is_finite_number(v) and 0.0 < v < 1.0):
                 raise ConfigError(f"rotation {name} must be in (0, 1), got {getattr(self, name)!r}")
 
     @property

@@ -115,9 +115,11 @@ class StepResult:
         steered on (NaN without pairs): what a robot loop can stop on, e.g. below 0.5 px for a
         few steps; it does not depend on the gain, as the twist does."""
         c = self.correspondences
-        if len(c) == 0:
-            return float("nan")
-        return float(np.median(np.linalg.norm(c.current_px - c.desired_px, axis=1)))
+        d = np.linalg.norm(c.current_px - c.desired_px, axis=1)
+        used = np.asarray(self.ibvs.used, bool)
+        if used.shape == d.shape:  # the pairs with a known depth, those the law steered on
+            d = d[used]
+        return float(np.median(d)) if len(d) else float("nan")
 
 
 @runtime_checkable

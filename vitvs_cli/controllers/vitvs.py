@@ -92,7 +92,11 @@ class ViTVS:
             )
         self.config = config
         self.intrinsics = intrinsics
-        self.desired_rgb = check_rgb(desired_rgb, "desired image", config.is_sparse)
+        # a private, read-only copy: a camera driver that reuses its frame buffer must not
+        # change the goal under the stages that read the desired pixels later (refine)
+        desired = np.array(check_rgb(desired_rgb, "desired image", config.is_sparse))
+        desired.setflags(write=False)
+        self._desired_rgb = desired
         if self.desired_rgb.shape[:2] != intrinsics.size:
             raise ShapeError(
                 f"desired image is {self.desired_rgb.shape[1]}x{self.desired_rgb.shape[0]}, "
@@ -153,6 +157,19 @@ class ViTVS:
                 )
         if require_features:
             self._check_desired_features()
+
+    @property
+    def desired_rgb(self) -> np.ndarray:
+        """The desired view (read-only; set at construction)."""
+        return self._desired_rgb
+
+    @desired_rgb.setter
+    def desired_rgb(self, _value) -> None:
+        raise AttributeError(
+            "ViTVS.desired_rgb is set at construction (its features are cached): for another "
+            "goal build a new ViTVS; ViTVS(..., backbone=vs.extractor.backbone) shares the "
+            "loaded backbone"
+        )
 
     def _check_desired_features(self) -> None:
         """A desired view with fewer features than the control law's MIN_POINTS points (a blank
