@@ -138,10 +138,7 @@ def _depth_from_function(depth, px: np.ndarray) -> np.ndarray:
     """Z (N,) from a depth function, with the checks a depth array gets (io.check_depth):
     float metres (integers are refused: millimetres?), within float32, a warning for an
     implausible median; negatives are left to the control law, which takes them as unknown."""
-    import warnings
-
-    from .errors import VitvsWarning
-    from .io import MAX_PLAUSIBLE_DEPTH_M, depth_problem
+    from .io import depth_problem, warn_implausible_depth
 
     got = depth(px)
     n = len(px)
@@ -168,14 +165,7 @@ def _depth_from_function(depth, px: np.ndarray) -> np.ndarray:
     problem = depth_problem(np.abs(Z))
     if problem is not None:
         raise ShapeError(f"depth function: {problem}")
-    valid = Z[np.isfinite(Z) & (Z > 0)]
-    if valid.size and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
-        warnings.warn(
-            f"depth function: median depth above {MAX_PLAUSIBLE_DEPTH_M:g} m is implausible "
-            "for the camera; millimetres given as metres? (depth is metric Z in metres)",
-            VitvsWarning,
-            stacklevel=4,
-        )
+    warn_implausible_depth(Z, "depth function", stacklevel=6)
     return Z
 
 

@@ -98,16 +98,21 @@ def check_depth(depth, shape: tuple[int, int], name: str = "depth") -> np.ndarra
     problem = depth_problem(d)
     if problem is not None:
         raise ShapeError(f"{name}: {problem}")
-    sample = d[::4, ::4]
-    valid = sample[np.isfinite(sample) & (sample > 0)]
+    warn_implausible_depth(d[::4, ::4], name, stacklevel=4)
+    return d
+
+
+def warn_implausible_depth(values: np.ndarray, name: str, stacklevel: int) -> None:
+    """A VitvsWarning when the median of the known depths is above MAX_PLAUSIBLE_DEPTH_M
+    (millimetres given as metres?); a far scene is not impossible, so not an error."""
+    valid = values[np.isfinite(values) & (values > 0)]
     if valid.size and float(np.median(valid)) > MAX_PLAUSIBLE_DEPTH_M:
         warnings.warn(
             f"{name}: median depth above {MAX_PLAUSIBLE_DEPTH_M:g} m is implausible for the "
             "camera; millimetres given as metres? (depth is metric Z in metres)",
             VitvsWarning,
-            stacklevel=3,
+            stacklevel=stacklevel,
         )
-    return d
 
 
 @contextlib.contextmanager
