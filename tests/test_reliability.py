@@ -772,3 +772,17 @@ def test_10_ctrl_c_while_the_command_line_imports_is_one_line_and_130(monkeypatc
         entry.run()
     assert e.value.code == 130
     assert capsys.readouterr().err == "vitvs: interrupted\n"
+
+
+def test_10_a_lock_file_left_by_a_killed_shard_does_not_keep_config_json(tmp_path):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / ".runs-shard1of2.jsonl.lock").write_text("")  # SIGKILL leaves it; nobody holds it
+    with pytest.raises(KeyboardInterrupt):
+        batch(out, Exp(n=4, interrupt_at=0), shard="0/2")
+    assert not (out / "config.json").exists()
+
+
+def test_10_ibvs_round_pixels_must_be_a_bool():
+    with pytest.raises(ConfigError, match="round_pixels must be true or false"):
+        IbvsConfig(round_pixels="false")

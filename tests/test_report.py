@@ -1327,3 +1327,17 @@ def test_a_run_beyond_the_planned_poses_or_a_bad_count_is_refused(tmp_path, pose
     (d / "config.json").write_text(json.dumps(c))
     with pytest.raises(InputFileError, match=needle):
         groups_of(tmp_path)
+
+
+def test_rows_without_a_seed_in_common_pair_runs_each_holds_once(tmp_path):
+    """Row A pools seeds 0 and 1 (seed 1 only runs 0-1), row B has seed 2: runs 2-3, which A
+    holds once, pair; runs 0-1, held twice, do not (which of A's to pair is not known)."""
+    conv = lambda c: [(bool(x), 1.0, 0.1, 2.0, 1.0, 1.2, 100) for x in c]  # noqa: E731
+    a0, a1 = ServoConfig(method="orb"), ServoConfig(method="orb", seed=1)
+    b = ServoConfig(method="akaze", seed=2)
+    make_run_dir(tmp_path / "a0", a0, make_records(a0, conv([1, 1, 1, 0])), traj=False)
+    make_run_dir(tmp_path / "a1", a1, make_records(a1, conv([0, 0])), traj=False)
+    make_run_dir(tmp_path / "b", b, make_records(b, conv([1, 1, 0, 0])), traj=False)
+    groups, _ = groups_of(tmp_path)
+    (row,) = csv_rows(paired_table(groups)["csv"])
+    assert (row["paired"], row["neither"]) == ("2", "1")

@@ -1,7 +1,8 @@
 """`python -m vitvs_cli` and the `vitvs` command: the command line.
 
 The command line's modules (typer, numpy, OpenCV, torch) take a moment to import; a Ctrl-C in
-that moment ends with cli.main's one line and exit code 130 too, not a traceback.
+that moment ends with one line ("vitvs: interrupted") and exit code 130, as cli.main's does,
+not a traceback.
 """
 
 import sys

@@ -297,8 +297,6 @@ class ViTVSConfig(StrictConfig):
             )
         if self.rotation_fine is not None and not isinstance(self.rotation_fine, bool):
             raise ConfigError(f"rotation_fine must be true or false, got {self.rotation_fine!r}")
-        if not isinstance(self.round_pixels, bool):  # "false" is a true value
-            raise ConfigError(f"round_pixels must be true or false, got {self.round_pixels!r}")
         self.rotation  # noqa: B018 - validates score and margin
         self.recheck  # noqa: B018 - validates the re-check options
         if not isinstance(self.refine_options, dict):

@@ -56,6 +56,8 @@ class IbvsConfig:
             raise ConfigError(
                 f"max_velocity must be a finite number > 0, got {self.max_velocity!r}"
             )
+        if not isinstance(self.round_pixels, bool):  # "false" is a true value
+            raise ConfigError(f"round_pixels must be true or false, got {self.round_pixels!r}")
         if self.unknown_depth_m is not None and not (
             is_finite_number(self.unknown_depth_m) and self.unknown_depth_m > 0
         ):

@@ -318,6 +318,22 @@ def locked(log: Path):
         f.close()
 
 
+def _held(lock: Path) -> bool:
+    """Another job holds this lock file (one left by a killed job is held by nobody)."""
+    import fcntl
+
+    try:
+        with open(lock) as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+            return False
+    except OSError:  # gone meanwhile
+        return False
+
+
 def remove_stale_temps(out: Path, names: list[str]) -> None:
     """Temporary files (io.temp_beside: `.<name>.*`) of the items this job is about to run,
     left by a job killed mid-write. Only this job's items: other shards may be writing."""
@@ -336,7 +352,9 @@ def _undo_empty_start(out: Path, created_dir: bool, created_cfg: bool, log: Path
         return
     prefix = re.sub(r"(-shard[0-9]+of[0-9]+)?\.jsonl$", "", log.name)
     others = [f for f in out.glob(f"{prefix}*.jsonl") if f != log and f.stat().st_size > 0]
-    others += [f for f in out.glob(f".{prefix}*.jsonl.lock") if f.name != f".{log.name}.lock"]
+    others += [
+        f for f in out.glob(f".{prefix}*.jsonl.lock") if f.name != f".{log.name}.lock" and _held(f)
+    ]
     if others:
         return
     if created_cfg:

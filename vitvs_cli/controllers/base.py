@@ -112,8 +112,9 @@ class StepResult:
     @property
     def pixel_error_px(self) -> float:
         """Median distance in pixels between the desired and the current point of the pairs
-        steered on (NaN without pairs): what a robot loop can stop on, e.g. below 0.5 px for a
-        few steps; it does not depend on the gain, as the twist does."""
+        the control law used (those with a depth, or all with `unknown_depth_m`; NaN when it
+        used none, e.g. a step with status "unknown_depth"): what a robot loop can stop on,
+        e.g. below 0.5 px for a few steps; it does not depend on the gain, as the twist does."""
         c = self.correspondences
         d = np.linalg.norm(c.current_px - c.desired_px, axis=1)
         used = np.asarray(self.ibvs.used, bool)

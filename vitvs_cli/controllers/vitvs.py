@@ -167,8 +167,8 @@ class ViTVS:
     def desired_rgb(self, _value) -> None:
         raise AttributeError(
             "ViTVS.desired_rgb is set at construction (its features are cached): for another "
-            "goal build a new ViTVS; ViTVS(..., backbone=vs.extractor.backbone) shares the "
-            "loaded backbone"
+            "goal build a new ViTVS (with a dense backbone, ViTVS(..., "
+            "backbone=vs.extractor.backbone) shares the loaded network)"
         )
 
     def _check_desired_features(self) -> None:

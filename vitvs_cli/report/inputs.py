@@ -467,9 +467,8 @@ def _planned_poses(run_dirs: list[RunDir], g: ServoGroup) -> int | None:
     it), summed over the seeds; None where no directory says (older ones)."""
     per_seed: dict[str, int] = {}
     for rd in run_dirs:
-        poses = rd.config.get("poses")
-        n = poses.get("n") if isinstance(poses, dict) else None
-        if rd.path in g.dirs and isinstance(n, int) and not isinstance(n, bool) and n > 0:
+        n = _poses_n(rd.path / "config.json", rd.config)  # read_run_dir checked it
+        if rd.path in g.dirs and n:
             seed = json.dumps(rd.config["servo"].get("seed"))
             per_seed[seed] = max(per_seed.get(seed, 0), n)
     return sum(per_seed.values()) if per_seed else None

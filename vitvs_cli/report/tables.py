@@ -363,25 +363,29 @@ def _same_textures(a: dict, b: dict) -> bool:
 
 def _paired_runs(a: list[dict], b: list[dict]) -> list[tuple[dict, dict]]:
     """Run i of one row with run i of the other (the same start), where both drew the same
-    texture. A row that pools several seeds holds run i once per seed: there run i pairs only
-    with run i of the same seed (one pair per seed both rows hold), so no run is dropped or
-    counted twice."""
-    by_a: dict[int, list[dict]] = defaultdict(list)
-    by_b: dict[int, list[dict]] = defaultdict(list)
-    for r in a:
-        by_a[r["run"]].append(r)
-    for r in b:
-        by_b[r["run"]].append(r)
-    out = []
-    for k in sorted(by_a.keys() & by_b.keys()):
-        ra, rb = by_a[k], by_b[k]
-        if len(ra) == 1 and len(rb) == 1:
-            cand = [(ra[0], rb[0])]
-        else:
-            seeds_b = {json.dumps(r.get("_seed")): r for r in rb}
-            cand = [(r, seeds_b[s]) for r in ra if (s := json.dumps(r.get("_seed"))) in seeds_b]
-        out += [(x, y) for x, y in cand if _same_textures(x, y)]
-    return out
+    texture. Rows with a seed in common pair run i of the same seed only (a row that pools
+    seeds holds run i once per seed); rows with none pair run i across their seeds where
+    each holds it once (where a row holds it for several seeds, which to pair is not known)."""
+
+    def seed(r: dict) -> str:
+        return json.dumps(r.get("_seed"))
+
+    if {seed(r) for r in a} & {seed(r) for r in b}:
+        same = {(seed(r), r["run"]): r for r in b}
+        cand = [(r, same[k]) for r in a if (k := (seed(r), r["run"])) in same]
+    else:
+        runs_a: dict[int, list[dict]] = defaultdict(list)
+        runs_b: dict[int, list[dict]] = defaultdict(list)
+        for r in a:
+            runs_a[r["run"]].append(r)
+        for r in b:
+            runs_b[r["run"]].append(r)
+        cand = [
+            (runs_a[k][0], runs_b[k][0])
+            for k in sorted(runs_a.keys() & runs_b.keys())
+            if len(runs_a[k]) == len(runs_b[k]) == 1
+        ]
+    return [(x, y) for x, y in cand if _same_textures(x, y)]
 
 
 def paired_table(groups: list[ServoGroup]) -> dict | None:
@@ -425,9 +429,8 @@ def paired_table(groups: list[ServoGroup]) -> dict | None:
         "\n\nRows with the same starts: the same scene (the poster by its pixels), pose seed, "
         "perturbation and protocol (rows of two protocols are never paired: their verdicts "
         "come from other stop rules), whatever the method, its options or the texture "
-        "filter; run i of "
-        "one is paired with run i of the other where both drew the same texture (where a row "
-        "pools several seeds, with run i of the same seed). p: McNemar's "
+        "filter; run i of one is paired with run i of the other where both drew the same "
+        "texture (rows with a seed in common: run i of the same seed). p: McNemar's "
         "exact test (two-sided binomial on the runs only one row converges): how likely a "
         "split at least this uneven is if the two rows converged equally often."
     )
