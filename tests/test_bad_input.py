@@ -278,7 +278,7 @@ CASES = [
         "match-depth-neginf", "depth_neginf.npy", "K.json", "depth_neginf.npy: negative depth"
     ),
     _depth_case(
-        "match-depth-complex", "depth_complex.npy", "K.json", "integer or float depth array"
+        "match-depth-complex", "depth_complex.npy", "K.json", "expected a 2-D float depth array"
     ),
     _depth_case("match-depth-huge", "depth_huge.npy", "K.json", "depth_huge.npy: depth of 1e+40"),
     _depth_case("match-K-string", "depth_ok.npy", "K_str.json", "fx must be a number, got '250'"),

@@ -289,7 +289,7 @@ def test_rotate_writes_json_and_rrd(files, capsys):
                 str(f / "K.json"),
             ],
             2,
-            ["empty.npy", "cannot read as .npy"],
+            ["empty.npy", "not a .npy array file (no NumPy header)"],
         ),
         (
             lambda f: [

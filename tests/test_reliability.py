@@ -669,7 +669,7 @@ def test_9_table1_names_no_backbone_for_classical_methods(tmp_path, capfd):
 
 def test_9_depth_in_millimetres_is_warned_about(tmp_path):
     f = tmp_path / "depth.npy"
-    np.save(f, np.full((4, 4), 600, np.int32))
+    np.save(f, np.full((4, 4), 600.0, np.float32))  # integers are refused (test_11)
     with pytest.warns(VitvsWarning, match=r"depth.npy: median depth 600 m .*millimetres"):
         d = read_depth(f)
     assert d[0, 0] == 600.0  # still read as given: the warning says what to fix
@@ -786,3 +786,93 @@ def test_10_a_lock_file_left_by_a_killed_shard_does_not_keep_config_json(tmp_pat
 def test_10_ibvs_round_pixels_must_be_a_bool():
     with pytest.raises(ConfigError, match="round_pixels must be true or false"):
         IbvsConfig(round_pixels="false")
+
+
+# 11. a README walkthrough's probes (each one a defect once) ----------------------------------
+def test_11_a_failed_command_puts_back_the_files_it_replaced(tmp_path):
+    old = tmp_path / "a.json"
+    old.write_text('{"old": 1}')
+
+    def fail():
+        raise OutputFileError(tmp_path / "b", "no")
+
+    with pytest.raises(OutputFileError):
+        write_all([(old, lambda: write_json(old, {"new": 1})), (tmp_path / "b", fail)])
+    assert json.loads(old.read_text()) == {"old": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]  # no backup left
+
+
+def test_11_match_keeps_the_earlier_output_when_another_cannot_be_written(tmp_path, capfd):
+    out = tmp_path / "m.npz"
+    code, _, err = run(["match", *SIFT, "-o", str(out)], capfd)
+    assert code == 0
+    before = out.read_bytes()
+    (tmp_path / "file").write_text("")
+    bad = tmp_path / "file" / "j.json"  # under a regular file: cannot be created
+    code, _, err = run(["match", *SIFT, "--seed", "7", "-o", str(out), "--json", str(bad)], capfd)
+    assert code == 2 and str(bad) in one_line(err)
+    assert out.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "m.npz"]
+
+
+@pytest.mark.parametrize("link", [False, True])
+def test_11_an_output_that_is_an_input_is_refused_before_anything_is_written(tmp_path, capfd, link):
+    from vitvs_cli.textures import demo_pair
+
+    d, c, _ = demo_pair()
+    write_image(tmp_path / "d.png", d)
+    write_image(tmp_path / "c.png", c)
+    before = (tmp_path / "c.png").read_bytes()
+    viz = tmp_path / "c.png"
+    if link:
+        viz = tmp_path / "view.png"
+        viz.symlink_to(tmp_path / "c.png")
+    argv = ["match", str(tmp_path / "d.png"), str(tmp_path / "c.png"), *SIFT, "--viz", str(viz)]
+    code, _, err = run(argv + ["-o", str(tmp_path / "m.npz")], capfd)
+    assert code == 2 and "--viz names the current image file too" in one_line(err)
+    assert (tmp_path / "c.png").read_bytes() == before
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_11_match_json_onto_its_intrinsics_is_refused(tmp_path, capfd):
+    k = {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+    kf = tmp_path / "K.json"
+    kf.write_text(json.dumps(k))
+    np.save(tmp_path / "z.npy", np.full((480, 640), 0.6, np.float32))
+    argv = ["match", *SIFT, "--depth", str(tmp_path / "z.npy"), "--intrinsics", str(kf)]
+    code, _, err = run(argv + ["--json", str(kf), "-o", str(tmp_path / "m.npz")], capfd)
+    assert code == 2 and "--json names the --intrinsics file too" in one_line(err)
+    assert json.loads(kf.read_text()) == k
+
+
+def test_11_match_refuses_an_integer_npy_depth_as_the_api_does(tmp_path, capfd):
+    k = {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+    (tmp_path / "K.json").write_text(json.dumps(k))
+    np.save(tmp_path / "z.npy", np.full((480, 640), 600, np.int32))  # millimetres
+    out = tmp_path / "m.npz"
+    argv = ["match", *SIFT, "--depth", str(tmp_path / "z.npy")]
+    code, _, err = run(argv + ["--intrinsics", str(tmp_path / "K.json"), "-o", str(out)], capfd)
+    assert code == 2 and "z.npy: an integer array (int32) is not metres" in one_line(err)
+    assert not out.exists()
+
+
+def test_11_a_file_that_is_no_npy_says_so(tmp_path):
+    (tmp_path / "text.npy").write_text("0.6 0.6\n0.6 0.6\n")
+    with pytest.raises(InputFileError, match=r"text.npy: not a .npy array file \(no NumPy header"):
+        read_depth(tmp_path / "text.npy")
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(InputFileError, match="obj.npy: holds Python objects") as e:
+        read_depth(tmp_path / "obj.npy")
+    assert "allow_pickle" not in str(e.value)
+
+
+def test_11_record_n_below_every_id_warns_before_the_run(tmp_path):
+    class Box(Exp):
+        def items(self):
+            return [(9000 + 1000 * i, i) for i in range(self.n)]
+
+    with pytest.warns(VitvsWarning, match=r"--record 1: no run id is below 1 \(ids 9000..11000\)"):
+        runs.run_batch(tmp_path / "r", Box(n=3), record="1", progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        runs.run_batch(tmp_path / "r2", Box(n=3), record="9001", progress=False)

@@ -30,6 +30,7 @@ from .errors import (
     VitvsUsageError,
     VitvsWarning,
 )
+from .io import refuse_overwriting
 from .io import write_all as _write_all
 
 # Defaults come from the configuration dataclasses (class attributes hold the defaults).
@@ -390,6 +391,18 @@ def _check_out(path: Path, suffixes: tuple[str, ...], option: str) -> Path:
     return path
 
 
+def _inputs(desired, current, desired_mask, current_mask, weights, **more) -> dict:
+    """The input files of `match` / `rotate`, by the name an error gives them."""
+    return {
+        "desired image": desired,
+        "current image": current,
+        "--desired-mask": desired_mask,
+        "--current-mask": current_mask,
+        "--weights": weights,
+        **{f"--{k}": v for k, v in more.items()},
+    }
+
+
 def _ground_truth(H, corr, size: int, image_size: tuple[int, int]) -> dict:
     """Pairs against the true map desired -> current pixel (homography H): pixel errors and
     the offset in patches of the S x S input (larger of |du| and |dv|, 14 px patches)."""
@@ -462,6 +475,18 @@ def match(
         _check_out(rrd, (".rrd",), "--rrd")
     if (depth is None) != (intrinsics is None):
         raise VitvsUsageError("--depth and --intrinsics go together")
+    refuse_overwriting(
+        {"--out": out, "--json": json_out, "--viz": viz, "--rrd": rrd},
+        _inputs(
+            desired,
+            current,
+            desired_mask,
+            current_mask,
+            weights,
+            depth=depth,
+            intrinsics=intrinsics,
+        ),
+    )
     d_img, c_img, H, label = _load_pair(desired, current)
     dm, cm = _read_masks(desired_mask, current_mask, d_img.shape[:2], c_img.shape[:2])
     K = None
@@ -653,6 +678,9 @@ def rotate(
     _check_out(out, (".json",), "--out")
     if rrd is not None:
         _check_out(rrd, (".rrd",), "--rrd")
+    refuse_overwriting(
+        {"--out": out, "--rrd": rrd}, _inputs(desired, current, desired_mask, current_mask, weights)
+    )
     d_img, c_img, _, label = _load_pair(desired, current)
     dm, cm = _read_masks(desired_mask, current_mask, d_img.shape[:2], c_img.shape[:2])
     cfg = _controller_config(

@@ -313,22 +313,22 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
     path = Path(path)
     _check_exists(path)
     if path.suffix.lower() == ".npy":
-        try:
-            d = np.load(path, allow_pickle=False)
-        except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
-            raise InputFileError(path, f"cannot read as .npy ({type(e).__name__}: {e})") from None
-        if not isinstance(d, np.ndarray):
-            raise InputFileError(path, "expected a .npy array, got an .npz archive")
-        integer = np.issubdtype(d.dtype, np.integer)
-        if d.ndim != 2 or not (integer or np.issubdtype(d.dtype, np.floating)):
+        d = _read_npy(path)
+        if np.issubdtype(d.dtype, np.integer):
+            # as the Python API refuses it (io.check_depth): integers are a depth image's
+            # millimetres, and a twist from them taken as metres would be made up
             raise InputFileError(
-                path, f"expected a 2-D integer or float depth array, got {d.shape} {d.dtype}"
+                path,
+                f"an integer array ({d.dtype}) is not metres: save float metres "
+                "(depth / 1000.0) as .npy, or millimetres as a 16-bit PNG",
             )
+        if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
+            raise InputFileError(path, f"expected a 2-D float depth array, got {d.shape} {d.dtype}")
         problem = depth_problem(d)
         if problem is not None:
             raise InputFileError(path, problem)
         d = d.astype(np.float32)
-        _check_depth_unit(path, d, integer)
+        _check_depth_unit(path, d)
     else:
         raw = _imread(path, "a depth image")
         if raw.ndim != 2 or raw.dtype != np.uint16:
@@ -349,7 +349,26 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
     return d
 
 
-def _check_depth_unit(path: Path, d: np.ndarray, integer: bool) -> None:
+def _read_npy(path: Path) -> np.ndarray:
+    """The array of a .npy file; a file that is not one (text, an .npz, a pickle) is an
+    InputFileError saying what it is, not numpy's advice to unpickle it."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(6)
+    except OSError as e:
+        raise InputFileError(path, f"cannot read ({e.strerror or e})") from None
+    if head != b"\x93NUMPY":
+        what = "an .npz archive" if head[:2] == b"PK" else "no NumPy header"
+        raise InputFileError(path, f"not a .npy array file ({what})")
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
+        if isinstance(e, ValueError) and "pickle" in str(e):
+            raise InputFileError(path, "holds Python objects, not a numeric array") from None
+        raise InputFileError(path, f"cannot read as .npy ({type(e).__name__}: {e})") from None
+
+
+def _check_depth_unit(path: Path, d: np.ndarray) -> None:
     """Warn (VitvsWarning) when a .npy depth looks like millimetres (or cm) taken as metres."""
     valid = d[np.isfinite(d) & (d > 0)]
     if valid.size == 0:
@@ -357,9 +376,8 @@ def _check_depth_unit(path: Path, d: np.ndarray, integer: bool) -> None:
     med = float(np.median(valid))
     if med > MAX_PLAUSIBLE_DEPTH_M:
         unit = "millimetres" if med > 200 else "centimetres"
-        kind = "integer " if integer else ""
         warnings.warn(
-            f"{path}: median depth {med:g} m is implausible for the camera; this {kind}.npy "
+            f"{path}: median depth {med:g} m is implausible for the camera; this .npy "
             f"looks like {unit} (.npy depth must be in metres)",
             VitvsWarning,
             stacklevel=3,
@@ -455,12 +473,15 @@ def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path
     """The one write path of every single-shot command: (path, writer) pairs, each writer
     writing its one file `path` atomically. An OSError of a writer becomes an OutputFileError
     naming its `path` (the file the user gave, not a temporary one or a parent folder); if one
-    fails (or the command is interrupted) the files already written are removed, so that a
-    failed command leaves no output at all. Returns the paths."""
+    fails (or the command is interrupted) the files already written are removed and the files
+    they replaced are put back, so that a failed command leaves the outputs as they were.
+    Returns the paths."""
     writers = list(writers)
     made = _missing_parents(Path(p) for p, _ in writers)
     written: list[Path] = []
+    kept: dict[Path, Path] = {}
     try:
+        kept = _keep_old(Path(p) for p, _ in writers)
         for path, w in writers:
             with naming_output(path):
                 w()
@@ -468,11 +489,67 @@ def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path
     except BaseException:
         for p in written:
             p.unlink(missing_ok=True)
+        for p, old in kept.items():
+            with contextlib.suppress(OSError):
+                os.replace(old, p)
         for d in made:  # the folders this command made for its outputs, deepest first
             with contextlib.suppress(OSError):
                 d.rmdir()  # only if empty
         raise
+    for old in kept.values():
+        old.unlink(missing_ok=True)
     return written
+
+
+def refuse_overwriting(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> None:
+    """OutputFileError where an output path names one of the command's input files (the
+    command would replace its own input: `--viz current.png`) or another output: checked
+    before anything is read or written. Keys name the option or input, for the message."""
+    seen: dict[object, str] = {}
+
+    def key(p: Path) -> object:
+        try:
+            st = os.stat(p)
+            return ("file", st.st_dev, st.st_ino)
+        except OSError:
+            return ("path", os.path.realpath(p))
+
+    for name, p in inputs.items():
+        if p is not None:
+            seen.setdefault(key(Path(p)), name)
+    for option, p in outputs.items():
+        if p is None:
+            continue
+        k = key(Path(p))
+        if k in seen:
+            raise OutputFileError(p, f"{option} names the {seen[k]} file too; give another path")
+        seen[k] = option
+
+
+def _keep_old(paths: Iterable[Path]) -> dict[Path, Path]:
+    """{path: a hard link beside it} of the outputs that exist already, for write_all to put
+    back when the command fails. Every writer renames a new file onto its path, so the link
+    keeps the old contents; where links cannot be made, a copy."""
+    import shutil
+
+    kept: dict[Path, Path] = {}
+    try:
+        for p in paths:
+            if p in kept or not (p.is_file() or p.is_symlink()) or p.is_dir():
+                continue
+            tmp = temp_beside(p)
+            kept[p] = tmp
+            with naming_output(p):
+                tmp.unlink()
+                try:
+                    os.link(p, tmp, follow_symlinks=False)
+                except OSError:
+                    shutil.copy2(p, tmp, follow_symlinks=False)
+    except BaseException:
+        for tmp in kept.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    return kept
 
 
 def _missing_parents(paths: Iterable[Path]) -> list[Path]:

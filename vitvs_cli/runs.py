@@ -35,6 +35,7 @@ import json
 import os
 import re
 import signal
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +43,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from .errors import ConfigError, InputFileError, OutputFileError, RunDirBusyError
+from .errors import ConfigError, InputFileError, OutputFileError, RunDirBusyError, VitvsWarning
 from .io import PARSE_ERRORS
 
 
@@ -655,6 +656,14 @@ def run_batch(
                 notes.append(f"{out}: {id_key} {r[id_key]} logged twice; the first line kept")
         truncate_partial_line(lfile)
         mine = [items[i] for i in shard_ids(len(items), sh)]
+        if record.isdigit() and items and min(i for i, _ in items) >= int(record):
+            ids = sorted(i for i, _ in items)
+            warnings.warn(  # now, not with the notes after a run of hours
+                f"--record {record}: no {experiment.prefix.removesuffix('s')} id is below "
+                f"{record} (ids {ids[0]}..{ids[-1]}): nothing is recorded",
+                VitvsWarning,
+                stacklevel=2,
+            )
         todo = [(i, it) for i, it in mine if i not in done]
         records = [done[i] for i, _ in mine if i in done]
         item = experiment.prefix.removesuffix("s")
