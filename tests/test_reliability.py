@@ -876,3 +876,26 @@ def test_11_record_n_below_every_id_warns_before_the_run(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         runs.run_batch(tmp_path / "r2", Box(n=3), record="9001", progress=False)
+
+
+def test_11_an_output_inside_an_input_folder_is_refused_and_a_hard_link_is_not(tmp_path, capfd):
+    hf = tmp_path / "hf"
+    hf.mkdir()
+    (hf / "config.json").write_text("{}")
+    out = ["-o", str(tmp_path / "m.npz")]
+    argv = ["match", "--backbone", "orb", "--weights", str(hf), "--json", str(hf / "config.json")]
+    code, _, err = run(argv + out, capfd)
+    assert code == 2 and "--json lies inside the --weights folder" in one_line(err)
+    assert (hf / "config.json").read_text() == "{}"
+    from vitvs_cli.textures import demo_pair
+
+    d, c, _ = demo_pair()
+    write_image(tmp_path / "d.png", d)
+    write_image(tmp_path / "c.png", c)
+    os.link(tmp_path / "c.png", tmp_path / "hard.png")  # the rename replaces only this name
+    before = (tmp_path / "c.png").read_bytes()
+    argv = ["match", str(tmp_path / "d.png"), str(tmp_path / "c.png"), "--backbone", "orb"]
+    code, _, err = run(argv + ["--viz", str(tmp_path / "hard.png"), *out], capfd)
+    assert code == 0, err
+    assert (tmp_path / "c.png").read_bytes() == before
+    assert (tmp_path / "hard.png").read_bytes() != before

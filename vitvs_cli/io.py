@@ -314,6 +314,8 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
     _check_exists(path)
     if path.suffix.lower() == ".npy":
         d = _read_npy(path)
+        if d.ndim != 2:
+            raise InputFileError(path, f"expected a 2-D depth array, got {d.shape} {d.dtype}")
         if np.issubdtype(d.dtype, np.integer):
             # as the Python API refuses it (io.check_depth): integers are a depth image's
             # millimetres, and a twist from them taken as metres would be made up
@@ -322,7 +324,7 @@ def read_depth(path: str | Path, expected_size: tuple[int, int] | None = None) -
                 f"an integer array ({d.dtype}) is not metres: save float metres "
                 "(depth / 1000.0) as .npy, or millimetres as a 16-bit PNG",
             )
-        if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
+        if not np.issubdtype(d.dtype, np.floating):
             raise InputFileError(path, f"expected a 2-D float depth array, got {d.shape} {d.dtype}")
         problem = depth_problem(d)
         if problem is not None:
@@ -470,7 +472,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path]:
-    """The one write path of every single-shot command: (path, writer) pairs, each writer
+    """The one write path of `match` and `rotate`: (path, writer) pairs, each writer
     writing its one file `path` atomically. An OSError of a writer becomes an OutputFileError
     naming its `path` (the file the user gave, not a temporary one or a parent folder); if one
     fails (or the command is interrupted) the files already written are removed and the files
@@ -487,43 +489,67 @@ def write_all(writers: Iterable[tuple[Path, Callable[[], object]]]) -> list[Path
                 w()
             written.append(Path(path))
     except BaseException:
-        for p in written:
-            p.unlink(missing_ok=True)
-        for p, old in kept.items():
-            with contextlib.suppress(OSError):
-                os.replace(old, p)
-        for d in made:  # the folders this command made for its outputs, deepest first
-            with contextlib.suppress(OSError):
-                d.rmdir()  # only if empty
+        with _signals_held():  # a second Ctrl-C must not stop the rollback half-way
+            for p, old in kept.items():
+                with contextlib.suppress(OSError):
+                    os.replace(old, p)  # atomic: the path is never missing
+            for p in written:
+                if p not in kept:
+                    p.unlink(missing_ok=True)
+            for d in made:  # the folders this command made for its outputs, deepest first
+                with contextlib.suppress(OSError):
+                    d.rmdir()  # only if empty
         raise
-    for old in kept.values():
-        old.unlink(missing_ok=True)
+    with _signals_held():
+        for old in kept.values():
+            old.unlink(missing_ok=True)
     return written
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held back for the block (delivered after it), where the platform
+    can hold them and this is the main thread."""
+    import signal
+    import threading
+
+    if not hasattr(signal, "pthread_sigmask") or (
+        threading.current_thread() is not threading.main_thread()
+    ):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 def refuse_overwriting(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> None:
     """OutputFileError where an output path names one of the command's input files (the
-    command would replace its own input: `--viz current.png`) or another output: checked
-    before anything is read or written. Keys name the option or input, for the message."""
-    seen: dict[object, str] = {}
-
-    def key(p: Path) -> object:
-        try:
-            st = os.stat(p)
-            return ("file", st.st_dev, st.st_ino)
-        except OSError:
-            return ("path", os.path.realpath(p))
-
+    command would replace its own input: `--viz current.png`), lies inside an input folder
+    (a Hugging Face weights directory), or names another output: checked before anything is
+    read or written. Paths are compared with links and `..` resolved (a hard link of an
+    input is another name: the rename replaces only it). Keys name the option or input, for
+    the message."""
+    seen: dict[str, str] = {}
+    folders: list[tuple[str, str]] = []
     for name, p in inputs.items():
         if p is not None:
-            seen.setdefault(key(Path(p)), name)
+            real = os.path.realpath(p)
+            seen.setdefault(real, name)
+            if os.path.isdir(real):
+                folders.append((real.rstrip(os.sep) + os.sep, name))
     for option, p in outputs.items():
         if p is None:
             continue
-        k = key(Path(p))
-        if k in seen:
-            raise OutputFileError(p, f"{option} names the {seen[k]} file too; give another path")
-        seen[k] = option
+        real = os.path.realpath(p)
+        if real in seen:
+            raise OutputFileError(p, f"{option} names the {seen[real]} file too; give another path")
+        inside = next((n for d, n in folders if real.startswith(d)), None)
+        if inside is not None:
+            raise OutputFileError(p, f"{option} lies inside the {inside} folder; give another path")
+        seen[real] = option
 
 
 def _keep_old(paths: Iterable[Path]) -> dict[Path, Path]:
