@@ -1120,6 +1120,21 @@ def test_a_report_that_fails_half_way_leaves_out_as_it_was(tmp_path, monkeypatch
     assert res.written[0] == out / "index.md" and all(p.parent == out for p in res.written)
 
 
+def test_a_folder_in_the_way_of_a_report_file_is_named_and_nothing_moves(tmp_path):
+    from vitvs_cli.errors import OutputFileError
+
+    cfg = ServoConfig(method="orb")
+    d = make_run_dir(tmp_path / "runs", cfg, make_records(cfg), traj=False)
+    out = tmp_path / "rep"
+    write_report([d], out)
+    (out / "table1.md").unlink()
+    (out / "table1.md").mkdir()
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    with pytest.raises(OutputFileError, match=r"rep/table1.md: cannot write \(a folder is in"):
+        write_report([d], out)
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before
+
+
 def test_a_new_report_into_the_same_out_leaves_none_of_the_old_ones_files(tmp_path):
     """Two rows with the same starts give paired.md; a report of one row into the same
     folder must not leave it there (index.md would not say where it came from). A file that

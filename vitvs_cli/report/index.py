@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
-from ..errors import InputFileError, VitvsUsageError
+from ..errors import InputFileError, OutputFileError, VitvsUsageError
 from ..io import atomic_path, make_folder, naming_output
 from ..summary import table2
 from .inputs import (
@@ -113,9 +113,16 @@ def write_report(
         )
         with naming_output(out):
             out.mkdir(exist_ok=True)
+        # a folder where a file goes is refused before anything moves (no mix of two reports)
+        for f in written:
+            if (out / f.name).is_dir():
+                raise OutputFileError(out / f.name, "a folder is in the way of this report file")
+        with naming_output(out):
             stale = _previous_report_files(out) - {f.name for f in written}
-            for f in written:
+        for f in written:
+            with naming_output(out / f.name):
                 os.replace(f, out / f.name)
+        with naming_output(out):
             for name in sorted(stale):  # the previous report's own files that this one lacks
                 (out / name).unlink(missing_ok=True)
     finally:
